@@ -1,0 +1,30 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+/// The shared data folder: `$CAADRL_DATA_DIR`, else `shared/data` beside the
+/// repository (where the project's machines and CI lay it).
+pub fn data_dir() -> PathBuf {
+    if let Ok(d) = std::env::var("CAADRL_DATA_DIR") {
+        return PathBuf::from(d);
+    }
+    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+    assert!(
+        d.join("README.md").exists(),
+        "shared data not found at {}: set CAADRL_DATA_DIR to the folder with pdp*-v.jsonl",
+        d.display()
+    );
+    d
+}
+
+pub const CLASSES: [(&str, u64); 8] = [
+    ("pdp10-cluster", 710010002),
+    ("pdp20-cluster", 710020002),
+    ("pdp40-cluster", 710040002),
+    ("pdp80-cluster", 710080002),
+    ("pdp10-uniform", 720010002),
+    ("pdp20-uniform", 720020002),
+    ("pdp40-uniform", 720040002),
+    ("pdp80-uniform", 720080002),
+];

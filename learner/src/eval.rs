@@ -1,0 +1,203 @@
+//! `learner eval`: solve every instance of a data set, write one line per
+//! instance and summarise cost, gap to the references and time.
+
+use anyhow::{Context, Result, bail};
+use common::data::{DataError, Dataset, Reference, SolutionRecord, read_any, read_references, write_jsonl};
+use common::solver::{ExactSolver, HeuristicSolver, Solution, nearest_neighbour};
+use common::{Instance, check_tour, tour_cost};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Which solver `eval` runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SolverKind {
+    /// Exact dynamic program: optimal, small instances only (n <= 14 pairs at the default memory limit).
+    Exact,
+    /// Cheapest insertion + local search: any size, a few seconds at pdp500.
+    Heuristic,
+    /// Nearest feasible neighbour: the data README's "greedy" baseline.
+    Nearest,
+}
+
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    pub data: PathBuf,
+    pub solver: SolverKind,
+    /// References; `None` looks for `FILE.ref.jsonl` beside `FILE.jsonl`.
+    pub refs: Option<PathBuf>,
+    pub no_refs: bool,
+    pub out: Option<PathBuf>,
+    pub skip_bad: bool,
+    pub dp_memory_mib: u64,
+    pub progress: bool,
+}
+
+/// What `eval` measured.
+#[derive(Clone, Debug)]
+pub struct EvalSummary {
+    pub instances: usize,
+    pub skipped_lines: usize,
+    pub mean_cost: f64,
+    /// Mean gap in percent over the instances that have a reference.
+    pub mean_gap_pct: Option<f64>,
+    pub with_reference: usize,
+    pub mean_time_s: f64,
+    pub wall_s: f64,
+    pub records: Vec<SolutionRecord>,
+}
+
+/// The reference file that conventionally sits beside a data file.
+pub fn sibling_refs(data: &Path) -> Option<PathBuf> {
+    let name = data.file_name()?.to_str()?;
+    let stem = name.strip_suffix(".jsonl")?;
+    let p = data.with_file_name(format!("{stem}.ref.jsonl"));
+    p.exists().then_some(p)
+}
+
+fn report_skipped<T>(what: &str, d: Dataset<T>, skip_bad: bool) -> Result<(Vec<T>, usize)> {
+    if d.skipped.is_empty() {
+        return Ok((d.items, 0));
+    }
+    for e in d.skipped.iter().take(10) {
+        eprintln!("error: {e}");
+    }
+    if d.skipped.len() > 10 {
+        eprintln!("... and {} more bad lines", d.skipped.len() - 10);
+    }
+    if !skip_bad {
+        bail!(
+            "{what}: {} bad lines (listed above), {} good; fix the file or pass --skip-bad to evaluate the good lines only",
+            d.skipped.len(),
+            d.items.len()
+        );
+    }
+    eprintln!("warning: {what}: read {}, skipped {} bad lines", d.items.len(), d.skipped.len());
+    Ok((d.items, d.skipped.len()))
+}
+
+pub fn solve(kind: SolverKind, exact: &ExactSolver, inst: &Instance) -> Result<Solution> {
+    Ok(match kind {
+        SolverKind::Exact => exact.solve(inst).with_context(|| format!("instance {}", inst.name))?,
+        SolverKind::Heuristic => HeuristicSolver.solve(inst),
+        SolverKind::Nearest => {
+            let tour = nearest_neighbour(inst);
+            let cost = tour_cost(inst, &tour);
+            Solution { tour, cost }
+        }
+    })
+}
+
+pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
+    let data = read_any(&opts.data).map_err(anyhow::Error::from)?;
+    let (instances, skipped_lines) = report_skipped(&opts.data.display().to_string(), data, opts.skip_bad)?;
+    if instances.is_empty() {
+        bail!("{}: no instances to evaluate", opts.data.display());
+    }
+    let refs = load_refs(opts)?;
+
+    let exact = ExactSolver::with_limit_mib(opts.dp_memory_mib);
+    if opts.solver == SolverKind::Exact {
+        // Refuse up front rather than after solving the small ones.
+        let largest = instances.iter().map(Instance::n_pairs).max().unwrap_or(0);
+        exact.check(largest).with_context(|| "exact solver")?;
+    }
+    let bar = progress_bar(instances.len() as u64, opts.progress);
+    let start = Instant::now();
+    let solved: Vec<Result<SolutionRecord>> = instances
+        .par_iter()
+        .map(|inst| {
+            let t = Instant::now();
+            let sol = solve(opts.solver, &exact, inst)?;
+            let time_s = t.elapsed().as_secs_f64();
+            check_tour(inst, &sol.tour).with_context(|| format!("solver produced an infeasible tour for {}", inst.name))?;
+            bar.inc(1);
+            Ok(SolutionRecord {
+                name: inst.name.clone(),
+                cost: sol.cost,
+                tour: sol.tour,
+                time_s,
+            })
+        })
+        .collect();
+    let wall_s = start.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let records = solved.into_iter().collect::<Result<Vec<_>>>()?;
+
+    if let Some(out) = &opts.out {
+        write_jsonl(out, &records).with_context(|| format!("cannot write {}", out.display()))?;
+    }
+    let count = records.len() as f64;
+    let gaps: Vec<f64> = records
+        .iter()
+        .filter_map(|r| refs.get(&r.name).map(|rf| 100.0 * (r.cost - rf.cost) / rf.cost))
+        .collect();
+    Ok(EvalSummary {
+        instances: records.len(),
+        skipped_lines,
+        mean_cost: records.iter().map(|r| r.cost).sum::<f64>() / count,
+        mean_gap_pct: (!gaps.is_empty()).then(|| gaps.iter().sum::<f64>() / gaps.len() as f64),
+        with_reference: gaps.len(),
+        mean_time_s: records.iter().map(|r| r.time_s).sum::<f64>() / count,
+        wall_s,
+        records,
+    })
+}
+
+fn load_refs(opts: &EvalOptions) -> Result<HashMap<String, Reference>> {
+    if opts.no_refs {
+        return Ok(HashMap::new());
+    }
+    let Some(path) = opts.refs.clone().or_else(|| sibling_refs(&opts.data)) else {
+        return Ok(HashMap::new());
+    };
+    let d = read_references(&path).map_err(|e: DataError| anyhow::anyhow!(e))?;
+    let (refs, _) = report_skipped(&path.display().to_string(), d, opts.skip_bad)?;
+    if opts.refs.is_none() {
+        eprintln!("using references from {}", path.display());
+    }
+    Ok(refs.into_iter().map(|r| (r.name.clone(), r)).collect())
+}
+
+fn progress_bar(len: u64, show: bool) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} instances, eta {eta}")
+            .expect("valid template"),
+    );
+    bar
+}
+
+impl EvalSummary {
+    /// The human-readable summary `eval` prints.
+    pub fn render(&self, opts: &EvalOptions) -> String {
+        let mut s = format!(
+            "data       {} ({} instances{})\nsolver     {:?}\nmean cost  {:.6}\n",
+            opts.data.display(),
+            self.instances,
+            if self.skipped_lines > 0 { format!(", {} bad lines skipped", self.skipped_lines) } else { String::new() },
+            opts.solver,
+            self.mean_cost
+        );
+        match self.mean_gap_pct {
+            Some(g) => s += &format!(
+                "mean gap   {g:.4} % over {} instances with a reference ({} without)\n",
+                self.with_reference,
+                self.instances - self.with_reference
+            ),
+            None => s += "mean gap   - (no references: pass --refs FILE.ref.jsonl)\n",
+        }
+        s += &format!(
+            "time       {:.6} s per instance (solver), {:.3} s wall for all ({:.6} s per instance)",
+            self.mean_time_s,
+            self.wall_s,
+            self.wall_s / self.instances as f64
+        );
+        s
+    }
+}
