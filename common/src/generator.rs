@@ -77,12 +77,18 @@ impl FromStr for ProblemClass {
     type Err = String;
     /// Parses `pdpM-DIST` (for example `pdp20-cluster`); M must be even and >= 2.
     fn from_str(s: &str) -> Result<Self, String> {
-        let usage = || format!("`{s}` is not a problem class: expected pdpM-cluster or pdpM-uniform with M even, e.g. pdp20-cluster");
+        let usage = || {
+            format!(
+                "`{s}` is not a problem class: expected pdpM-cluster or pdpM-uniform with M even, e.g. pdp20-cluster"
+            )
+        };
         let rest = s.strip_prefix("pdp").ok_or_else(usage)?;
         let (m, dist) = rest.split_once('-').ok_or_else(usage)?;
         let m: usize = m.parse().map_err(|_| usage())?;
-        if m < 2 || m % 2 != 0 {
-            return Err(format!("`{s}`: pdpM needs an even number M >= 2 of customer nodes (M = 2n)"));
+        if m < 2 || !m.is_multiple_of(2) {
+            return Err(format!(
+                "`{s}`: pdpM needs an even number M >= 2 of customer nodes (M = 2n)"
+            ));
         }
         Ok(ProblemClass::new(m / 2, dist.parse()?))
     }

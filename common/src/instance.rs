@@ -186,7 +186,10 @@ mod tests {
     fn refuses_bad_coordinates() {
         assert_eq!(
             Instance::new("t", [0.0, 0.0], &[[0.0, 0.0]], &[]),
-            Err(InstanceError::CountMismatch { pickups: 1, deliveries: 0 })
+            Err(InstanceError::CountMismatch {
+                pickups: 1,
+                deliveries: 0
+            })
         );
         assert_eq!(Instance::new("t", [0.0, 0.0], &[], &[]), Err(InstanceError::Empty));
         let err = Instance::new("t", [0.0, 0.0], &[[0.0, 0.0]], &[[f32::NAN, 0.0]]).unwrap_err();

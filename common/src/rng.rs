@@ -89,10 +89,7 @@ impl SeedSequence {
                 v ^ (v >> XSHIFT)
             })
             .collect();
-        words
-            .chunks(2)
-            .map(|w| (w[0] as u64) | ((w[1] as u64) << 32))
-            .collect()
+        words.chunks(2).map(|w| (w[0] as u64) | ((w[1] as u64) << 32)).collect()
     }
 }
 
@@ -188,7 +185,11 @@ impl Pcg64 {
                     let xx = -ZIG_INV_R * (-self.next_f64()).ln_1p();
                     let yy = -(-self.next_f64()).ln_1p();
                     if yy + yy > xx * xx {
-                        return if (rabs >> 8) & 1 == 1 { -(ZIG_R + xx) } else { ZIG_R + xx };
+                        return if (rabs >> 8) & 1 == 1 {
+                            -(ZIG_R + xx)
+                        } else {
+                            ZIG_R + xx
+                        };
                     }
                 }
             } else if (z.f[idx - 1] - z.f[idx]) * self.next_f64() + z.f[idx] < (-0.5 * x * x).exp() {
@@ -199,8 +200,8 @@ impl Pcg64 {
 }
 
 /// Right edge of the base strip of the 256-box normal ziggurat.
-const ZIG_R: f64 = 3.654_152_885_361_008_8;
-const ZIG_INV_R: f64 = 0.273_661_237_329_758_27;
+const ZIG_R: f64 = 3.654_152_885_361_009;
+const ZIG_INV_R: f64 = 0.273_661_237_329_758_3;
 /// Area of each box.
 const ZIG_V: f64 = 0.004_928_673_233_99;
 

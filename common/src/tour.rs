@@ -118,15 +118,27 @@ mod tests {
         );
         assert_eq!(
             check_tour(&inst, &[1, 2, 0, 3]),
-            Err(TourError::UnknownNode { position: 2, node: 0, max: 4 })
+            Err(TourError::UnknownNode {
+                position: 2,
+                node: 0,
+                max: 4
+            })
         );
         assert_eq!(
             check_tour(&inst, &[1, 2, 9, 3]),
-            Err(TourError::UnknownNode { position: 2, node: 9, max: 4 })
+            Err(TourError::UnknownNode {
+                position: 2,
+                node: 9,
+                max: 4
+            })
         );
         assert_eq!(
             check_tour(&inst, &[1, 2, 1, 3]),
-            Err(TourError::RepeatedNode { node: 1, first: 0, second: 2 })
+            Err(TourError::RepeatedNode {
+                node: 1,
+                first: 0,
+                second: 2
+            })
         );
         assert_eq!(
             check_tour(&inst, &[1, 4, 2, 3]),

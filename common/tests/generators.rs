@@ -12,7 +12,10 @@ fn reproduces_every_public_file_from_its_seed() {
     for (class, seed) in support::CLASSES {
         let path = support::data_dir().join(format!("{class}-v.jsonl"));
         let file = read_instances(&path).unwrap().strict().unwrap();
-        let generated: Vec<_> = Generator::new(class.parse().unwrap(), seed).prefix(format!("{class}-v")).take(file.len()).collect();
+        let generated: Vec<_> = Generator::new(class.parse().unwrap(), seed)
+            .prefix(format!("{class}-v"))
+            .take(file.len())
+            .collect();
         assert_eq!(file.len(), 100);
         for (a, b) in file.iter().zip(&generated) {
             assert_eq!(a, b, "{class}: instance {} differs from the generator", a.name);
@@ -42,8 +45,19 @@ fn cluster_generator_moments_match_the_definition() {
     let class = ProblemClass::new(50, Distribution::Cluster);
     let instances: Vec<_> = Generator::new(class, 99).take(400).collect();
     let groups = [
-        ("pickups", 0.25, instances.iter().flat_map(|i| i.pickups().to_vec()).collect::<Vec<_>>()),
-        ("deliveries", 0.75, instances.iter().flat_map(|i| i.deliveries().to_vec()).collect::<Vec<_>>()),
+        (
+            "pickups",
+            0.25,
+            instances.iter().flat_map(|i| i.pickups().to_vec()).collect::<Vec<_>>(),
+        ),
+        (
+            "deliveries",
+            0.75,
+            instances
+                .iter()
+                .flat_map(|i| i.deliveries().to_vec())
+                .collect::<Vec<_>>(),
+        ),
     ];
     for (what, mu, pts) in groups {
         let (em, es) = clipped_normal_moments(mu, 0.1);
@@ -53,8 +67,14 @@ fn cluster_generator_moments_match_the_definition() {
             let mean = xs.iter().sum::<f64>() / n;
             let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
             // 5 standard errors: se(mean) = sd/sqrt(n) = 7e-4, se(sd) ~ sd/sqrt(2n) = 5e-4
-            assert!((mean - em).abs() < 5.0 * es / n.sqrt(), "{what} axis {axis}: mean {mean}, expected {em}");
-            assert!((sd - es).abs() < 5.0 * es / (2.0 * n).sqrt(), "{what} axis {axis}: sd {sd}, expected {es}");
+            assert!(
+                (mean - em).abs() < 5.0 * es / n.sqrt(),
+                "{what} axis {axis}: mean {mean}, expected {em}"
+            );
+            assert!(
+                (sd - es).abs() < 5.0 * es / (2.0 * n).sqrt(),
+                "{what} axis {axis}: sd {sd}, expected {es}"
+            );
             assert!(xs.iter().all(|x| (0.0..=1.0).contains(x)));
         }
     }

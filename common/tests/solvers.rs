@@ -39,7 +39,12 @@ fn dp_equals_brute_force_for_small_n() {
                 let sol = dp.solve(&inst).unwrap();
                 check_tour(&inst, &sol.tour).unwrap();
                 let bf = brute_force(&inst);
-                assert!((sol.cost - bf).abs() < 1e-12, "{}: dp {} brute force {bf}", inst.name, sol.cost);
+                assert!(
+                    (sol.cost - bf).abs() < 1e-12,
+                    "{}: dp {} brute force {bf}",
+                    inst.name,
+                    sol.cost
+                );
             }
         }
     }
@@ -50,14 +55,26 @@ fn dp_reproduces_the_shared_optima() {
     let dp = ExactSolver::default();
     for class in ["pdp10-cluster", "pdp10-uniform", "pdp20-cluster", "pdp20-uniform"] {
         let dir = support::data_dir();
-        let insts = read_instances(&dir.join(format!("{class}-v.jsonl"))).unwrap().strict().unwrap();
-        let refs = read_references(&dir.join(format!("{class}-v.ref.jsonl"))).unwrap().strict().unwrap();
+        let insts = read_instances(&dir.join(format!("{class}-v.jsonl")))
+            .unwrap()
+            .strict()
+            .unwrap();
+        let refs = read_references(&dir.join(format!("{class}-v.ref.jsonl")))
+            .unwrap()
+            .strict()
+            .unwrap();
         assert_eq!(insts.len(), refs.len());
         for (inst, r) in insts.iter().zip(&refs) {
             assert_eq!(inst.name, r.name);
             assert_eq!(r.optimal, Some(true));
             let sol = dp.solve(inst).unwrap();
-            assert!((sol.cost - r.cost).abs() < 1e-6, "{}: dp {} reference {}", inst.name, sol.cost, r.cost);
+            assert!(
+                (sol.cost - r.cost).abs() < 1e-6,
+                "{}: dp {} reference {}",
+                inst.name,
+                sol.cost,
+                r.cost
+            );
         }
     }
 }
@@ -66,19 +83,41 @@ fn dp_reproduces_the_shared_optima() {
 fn heuristic_is_feasible_and_never_worse_than_nearest_neighbour_on_every_shared_file() {
     for (class, _) in support::CLASSES {
         let dir = support::data_dir();
-        let insts = read_instances(&dir.join(format!("{class}-v.jsonl"))).unwrap().strict().unwrap();
-        let refs = read_references(&dir.join(format!("{class}-v.ref.jsonl"))).unwrap().strict().unwrap();
+        let insts = read_instances(&dir.join(format!("{class}-v.jsonl")))
+            .unwrap()
+            .strict()
+            .unwrap();
+        let refs = read_references(&dir.join(format!("{class}-v.ref.jsonl")))
+            .unwrap()
+            .strict()
+            .unwrap();
         let mut gap = 0.0;
         for (inst, r) in insts.iter().zip(&refs) {
-            let sol = HeuristicSolver.solve(inst);
+            // Few rounds keep the test quick; the NN bound holds for any number.
+            let sol = HeuristicSolver {
+                iterations: Some(20),
+                seed: 1,
+            }
+            .solve(inst);
             check_tour(inst, &sol.tour).unwrap_or_else(|e| panic!("{}: {e}", inst.name));
             assert!((tour_cost(inst, &sol.tour) - sol.cost).abs() < 1e-12);
             let nn = tour_cost(inst, &nearest_neighbour(inst));
-            assert!(sol.cost <= nn + 1e-12, "{}: heuristic {} > nearest neighbour {nn}", inst.name, sol.cost);
+            assert!(
+                sol.cost <= nn + 1e-12,
+                "{}: heuristic {} > nearest neighbour {nn}",
+                inst.name,
+                sol.cost
+            );
             // The references are optimal (pdp10/20) or best known: a heuristic
             // may tie them, but beating an optimum would mean a cost bug.
             if r.optimal == Some(true) {
-                assert!(sol.cost >= r.cost - 1e-6, "{}: {} below the optimum {}", inst.name, sol.cost, r.cost);
+                assert!(
+                    sol.cost >= r.cost - 1e-6,
+                    "{}: {} below the optimum {}",
+                    inst.name,
+                    sol.cost,
+                    r.cost
+                );
             }
             gap += (sol.cost - r.cost) / r.cost;
         }

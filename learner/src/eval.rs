@@ -16,7 +16,7 @@ use std::time::Instant;
 pub enum SolverKind {
     /// Exact dynamic program: optimal, small instances only (n <= 14 pairs at the default memory limit).
     Exact,
-    /// Cheapest insertion + local search: any size, a few seconds at pdp500.
+    /// Cheapest insertion, local search, ruin and recreate: any size, about 4 s at pdp500.
     Heuristic,
     /// Nearest feasible neighbour: the data README's "greedy" baseline.
     Nearest,
@@ -74,14 +74,28 @@ fn report_skipped<T>(what: &str, d: Dataset<T>, skip_bad: bool) -> Result<(Vec<T
             d.items.len()
         );
     }
-    eprintln!("warning: {what}: read {}, skipped {} bad lines", d.items.len(), d.skipped.len());
+    eprintln!(
+        "warning: {what}: read {}, skipped {} bad lines",
+        d.items.len(),
+        d.skipped.len()
+    );
     Ok((d.items, d.skipped.len()))
+}
+
+impl SolverKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            SolverKind::Exact => "exact",
+            SolverKind::Heuristic => "heuristic",
+            SolverKind::Nearest => "nearest",
+        }
+    }
 }
 
 pub fn solve(kind: SolverKind, exact: &ExactSolver, inst: &Instance) -> Result<Solution> {
     Ok(match kind {
         SolverKind::Exact => exact.solve(inst).with_context(|| format!("instance {}", inst.name))?,
-        SolverKind::Heuristic => HeuristicSolver.solve(inst),
+        SolverKind::Heuristic => HeuristicSolver::default().solve(inst),
         SolverKind::Nearest => {
             let tour = nearest_neighbour(inst);
             let cost = tour_cost(inst, &tour);
@@ -112,7 +126,8 @@ pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
             let t = Instant::now();
             let sol = solve(opts.solver, &exact, inst)?;
             let time_s = t.elapsed().as_secs_f64();
-            check_tour(inst, &sol.tour).with_context(|| format!("solver produced an infeasible tour for {}", inst.name))?;
+            check_tour(inst, &sol.tour)
+                .with_context(|| format!("solver produced an infeasible tour for {}", inst.name))?;
             bar.inc(1);
             Ok(SolutionRecord {
                 name: inst.name.clone(),
@@ -177,19 +192,25 @@ impl EvalSummary {
     /// The human-readable summary `eval` prints.
     pub fn render(&self, opts: &EvalOptions) -> String {
         let mut s = format!(
-            "data       {} ({} instances{})\nsolver     {:?}\nmean cost  {:.6}\n",
+            "data       {} ({} instances{})\nsolver     {}\nmean cost  {:.6}\n",
             opts.data.display(),
             self.instances,
-            if self.skipped_lines > 0 { format!(", {} bad lines skipped", self.skipped_lines) } else { String::new() },
-            opts.solver,
+            if self.skipped_lines > 0 {
+                format!(", {} bad lines skipped", self.skipped_lines)
+            } else {
+                String::new()
+            },
+            opts.solver.name(),
             self.mean_cost
         );
         match self.mean_gap_pct {
-            Some(g) => s += &format!(
-                "mean gap   {g:.4} % over {} instances with a reference ({} without)\n",
-                self.with_reference,
-                self.instances - self.with_reference
-            ),
+            Some(g) => {
+                s += &format!(
+                    "mean gap   {g:.4} % over {} instances with a reference ({} without)\n",
+                    self.with_reference,
+                    self.instances - self.with_reference
+                )
+            }
             None => s += "mean gap   - (no references: pass --refs FILE.ref.jsonl)\n",
         }
         s += &format!(

@@ -23,7 +23,12 @@ pub enum DataError {
 }
 
 impl DataError {
-    pub(crate) fn invalid(path: &std::path::Path, line: usize, field: Option<String>, message: impl Into<String>) -> Self {
+    pub(crate) fn invalid(
+        path: &std::path::Path,
+        line: usize,
+        field: Option<String>,
+        message: impl Into<String>,
+    ) -> Self {
         DataError::Invalid {
             path: path.to_path_buf(),
             line,

@@ -121,7 +121,10 @@ fn replace_non_finite_tokens(line: &str) -> std::borrow::Cow<'_, str> {
             rest = &rest[c.len_utf8()..];
             continue;
         }
-        if let Some(tok) = ["-Infinity", "Infinity", "NaN"].into_iter().find(|t| rest.starts_with(t)) {
+        if let Some(tok) = ["-Infinity", "Infinity", "NaN"]
+            .into_iter()
+            .find(|t| rest.starts_with(t))
+        {
             out.push_str("null");
             rest = &rest[tok.len()..];
             continue;
@@ -156,9 +159,12 @@ fn parse_reference(v: &Value) -> Result<Reference, FieldError> {
         .iter()
         .enumerate()
         .map(|(i, x)| {
-            x.as_u64()
-                .map(|x| x as usize)
-                .ok_or_else(|| at(format!("tour[{i}]"), format!("expected a node index (non-negative integer), got {x}")))
+            x.as_u64().map(|x| x as usize).ok_or_else(|| {
+                at(
+                    format!("tour[{i}]"),
+                    format!("expected a node index (non-negative integer), got {x}"),
+                )
+            })
         })
         .collect::<Result<Vec<_>, _>>()?;
     let optimal = match v.get("optimal") {
@@ -177,7 +183,9 @@ fn parse_reference(v: &Value) -> Result<Reference, FieldError> {
 }
 
 fn field<'a>(v: &'a Value, name: &str) -> Result<&'a Value, FieldError> {
-    let obj = v.as_object().ok_or_else(|| (None, "expected a JSON object per line".to_string()))?;
+    let obj = v
+        .as_object()
+        .ok_or_else(|| (None, "expected a JSON object per line".to_string()))?;
     obj.get(name).ok_or_else(|| at(name, "missing"))
 }
 
@@ -194,14 +202,20 @@ fn number(v: &Value, name: &str) -> Result<f64, FieldError> {
 
 fn finite(v: &Value, name: &str) -> Result<f64, FieldError> {
     match v {
-        Value::Number(x) => x.as_f64().filter(|x| x.is_finite()).ok_or_else(|| at(name, format!("{x} is out of range"))),
+        Value::Number(x) => x
+            .as_f64()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| at(name, format!("{x} is out of range"))),
         Value::Null => Err(at(name, "not a finite number (NaN, Infinity or null)")),
         other => Err(at(name, format!("expected a number, got {other}"))),
     }
 }
 
 fn point(v: &Value, name: &str) -> Result<[f32; 2], FieldError> {
-    let a = v.as_array().filter(|a| a.len() == 2).ok_or_else(|| at(name, format!("expected [x, y], got {v}")))?;
+    let a = v
+        .as_array()
+        .filter(|a| a.len() == 2)
+        .ok_or_else(|| at(name, format!("expected [x, y], got {v}")))?;
     let mut xy = [0f32; 2];
     for (k, c) in a.iter().enumerate() {
         let label = format!("{name}[{k}]");
@@ -215,8 +229,13 @@ fn point(v: &Value, name: &str) -> Result<[f32; 2], FieldError> {
 }
 
 fn points(v: &Value, name: &str) -> Result<Vec<[f32; 2]>, FieldError> {
-    let a = v.as_array().ok_or_else(|| at(name, "expected an array of [x, y] points"))?;
-    a.iter().enumerate().map(|(i, p)| point(p, &format!("{name}[{i}]"))).collect()
+    let a = v
+        .as_array()
+        .ok_or_else(|| at(name, "expected an array of [x, y] points"))?;
+    a.iter()
+        .enumerate()
+        .map(|(i, p)| point(p, &format!("{name}[{i}]")))
+        .collect()
 }
 
 /// The interchange-format JSON object of an instance.
@@ -276,22 +295,39 @@ mod tests {
         assert_eq!(d.skipped.len(), 1);
         let msg = d.skipped[0].to_string();
         assert!(msg.starts_with("x.jsonl:2: invalid JSON"), "{msg}");
-        assert!(Dataset { items: d.items, skipped: d.skipped }.strict().is_err());
+        assert!(
+            Dataset {
+                items: d.items,
+                skipped: d.skipped
+            }
+            .strict()
+            .is_err()
+        );
     }
 
     #[test]
     fn field_errors() {
         let e = only_error(r#"{"name": "a", "pickups": [[0.1, 0.2]], "deliveries": [[0.3, 0.4]]}"#);
         assert!(e.contains("field `depot`: missing"), "{e}");
-        let e = only_error(r#"{"name": "a", "depot": [0.5, 0.5], "pickups": [[0.1, 0.2], [0.1, 0.1]], "deliveries": [[0.3, 0.4]]}"#);
-        assert!(e.contains("field `deliveries`") && e.contains("2 pickups but 1 deliveries"), "{e}");
-        let e = only_error(r#"{"name": "a", "depot": [0.5, 0.5], "pickups": [[0.1, NaN]], "deliveries": [[0.3, 0.4]]}"#);
+        let e = only_error(
+            r#"{"name": "a", "depot": [0.5, 0.5], "pickups": [[0.1, 0.2], [0.1, 0.1]], "deliveries": [[0.3, 0.4]]}"#,
+        );
+        assert!(
+            e.contains("field `deliveries`") && e.contains("2 pickups but 1 deliveries"),
+            "{e}"
+        );
+        let e =
+            only_error(r#"{"name": "a", "depot": [0.5, 0.5], "pickups": [[0.1, NaN]], "deliveries": [[0.3, 0.4]]}"#);
         assert!(e.contains("field `pickups[0][1]`: not a finite number"), "{e}");
-        let e = only_error(r#"{"name": "a", "depot": [0.5, 0.5], "pickups": [[0.1, 0.2]], "deliveries": [[-Infinity, 0.4]]}"#);
+        let e = only_error(
+            r#"{"name": "a", "depot": [0.5, 0.5], "pickups": [[0.1, 0.2]], "deliveries": [[-Infinity, 0.4]]}"#,
+        );
         assert!(e.contains("field `deliveries[0][0]`"), "{e}");
-        let e = only_error(r#"{"name": "a", "depot": [0.5, 1e300], "pickups": [[0.1, 0.2]], "deliveries": [[0.3, 0.4]]}"#);
+        let e =
+            only_error(r#"{"name": "a", "depot": [0.5, 1e300], "pickups": [[0.1, 0.2]], "deliveries": [[0.3, 0.4]]}"#);
         assert!(e.contains("field `depot[1]`: does not fit"), "{e}");
-        let e = only_error(r#"{"name": "NaN city", "depot": [0.5], "pickups": [[0.1, 0.2]], "deliveries": [[0.3, 0.4]]}"#);
+        let e =
+            only_error(r#"{"name": "NaN city", "depot": [0.5], "pickups": [[0.1, 0.2]], "deliveries": [[0.3, 0.4]]}"#);
         assert!(e.contains("field `depot`: expected [x, y]"), "{e}");
         let e = only_error(r#"[1, 2]"#);
         assert!(e.contains("expected a JSON object"), "{e}");
@@ -299,7 +335,10 @@ mod tests {
 
     #[test]
     fn tokens_inside_strings_are_left_alone() {
-        assert_eq!(replace_non_finite_tokens(r#"{"n": "NaN \" Infinity", "x": NaN}"#), r#"{"n": "NaN \" Infinity", "x": null}"#);
+        assert_eq!(
+            replace_non_finite_tokens(r#"{"n": "NaN \" Infinity", "x": NaN}"#),
+            r#"{"n": "NaN \" Infinity", "x": null}"#
+        );
     }
 
     #[test]

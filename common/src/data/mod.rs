@@ -16,8 +16,8 @@ mod tsplib;
 
 pub use error::{DataError, Dataset};
 pub use jsonl::{
-    Reference, SolutionRecord, instance_to_json, read_instances, read_references, read_solutions,
-    write_instances, write_jsonl,
+    Reference, SolutionRecord, instance_to_json, read_instances, read_references, read_solutions, write_instances,
+    write_jsonl,
 };
 pub use tsplib::{TsplibInstance, parse_tsplib, read_tsplib};
 

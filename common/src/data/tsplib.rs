@@ -67,7 +67,10 @@ struct PdLine {
 /// Parses the text of a TSPLIB PDTSP file; `path` is used in errors only.
 pub fn parse_tsplib(path: &Path, text: &str) -> Result<TsplibInstance, DataError> {
     let err = |line: usize, field: &str, msg: String| DataError::invalid(path, line, Some(field.to_string()), msg);
-    let mut name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let mut name = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let mut dimension: Option<usize> = None;
     let mut coords: HashMap<usize, ([f32; 2], usize)> = HashMap::new();
     let mut coord_order: Vec<usize> = Vec::new();
@@ -104,18 +107,31 @@ pub fn parse_tsplib(path: &Path, text: &str) -> Result<TsplibInstance, DataError
             }
             _ => {}
         }
-        if let Some((key, value)) = line.split_once(':').filter(|(k, _)| k.trim().chars().all(|c| c.is_ascii_uppercase() || c == '_')) {
+        if let Some((key, value)) = line
+            .split_once(':')
+            .filter(|(k, _)| k.trim().chars().all(|c| c.is_ascii_uppercase() || c == '_'))
+        {
             let (key, value) = (key.trim(), value.trim());
             match key {
                 "NAME" => name = value.to_string(),
                 "TYPE" if value != "PDTSP" => {
-                    return Err(err(ln, "TYPE", format!("`{value}` is not supported: this reader takes TYPE : PDTSP")));
+                    return Err(err(
+                        ln,
+                        "TYPE",
+                        format!("`{value}` is not supported: this reader takes TYPE : PDTSP"),
+                    ));
                 }
                 "EDGE_WEIGHT_TYPE" if value != "EUC_2D" => {
-                    return Err(err(ln, "EDGE_WEIGHT_TYPE", format!("`{value}` is not supported: this reader takes EUC_2D coordinates")));
+                    return Err(err(
+                        ln,
+                        "EDGE_WEIGHT_TYPE",
+                        format!("`{value}` is not supported: this reader takes EUC_2D coordinates"),
+                    ));
                 }
                 "DIMENSION" => {
-                    let d = value.parse().map_err(|_| err(ln, "DIMENSION", format!("`{value}` is not a node count")))?;
+                    let d = value
+                        .parse()
+                        .map_err(|_| err(ln, "DIMENSION", format!("`{value}` is not a node count")))?;
                     dimension = Some(d);
                 }
                 // Ignored keywords that LKH-3 files carry (COMMENT, CAPACITY, ...).
@@ -126,7 +142,14 @@ pub fn parse_tsplib(path: &Path, text: &str) -> Result<TsplibInstance, DataError
         }
         let nums: Vec<&str> = line.split_whitespace().collect();
         match section {
-            Section::Header => return Err(DataError::invalid(path, ln, None, format!("unexpected line `{line}` outside any section"))),
+            Section::Header => {
+                return Err(DataError::invalid(
+                    path,
+                    ln,
+                    None,
+                    format!("unexpected line `{line}` outside any section"),
+                ));
+            }
             Section::Coords => {
                 let field = "NODE_COORD_SECTION";
                 if nums.len() != 3 {
@@ -135,9 +158,15 @@ pub fn parse_tsplib(path: &Path, text: &str) -> Result<TsplibInstance, DataError
                 let id = parse_id(nums[0]).ok_or_else(|| err(ln, field, format!("`{}` is not a node id", nums[0])))?;
                 let mut xy = [0f32; 2];
                 for k in 0..2 {
-                    let v: f64 = nums[k + 1].parse().map_err(|_| err(ln, field, format!("`{}` is not a number", nums[k + 1])))?;
+                    let v: f64 = nums[k + 1]
+                        .parse()
+                        .map_err(|_| err(ln, field, format!("`{}` is not a number", nums[k + 1])))?;
                     if !(v as f32).is_finite() {
-                        return Err(err(ln, field, format!("node {id} has a non-finite coordinate `{}`", nums[k + 1])));
+                        return Err(err(
+                            ln,
+                            field,
+                            format!("node {id} has a non-finite coordinate `{}`", nums[k + 1]),
+                        ));
                     }
                     xy[k] = v as f32;
                 }
@@ -149,18 +178,37 @@ pub fn parse_tsplib(path: &Path, text: &str) -> Result<TsplibInstance, DataError
             Section::PickupDelivery => {
                 let field = "PICKUP_AND_DELIVERY_SECTION";
                 if nums.len() != 7 {
-                    return Err(err(ln, field, format!("expected 7 columns `id demand earliest latest service pickup delivery`, got `{line}`")));
+                    return Err(err(
+                        ln,
+                        field,
+                        format!("expected 7 columns `id demand earliest latest service pickup delivery`, got `{line}`"),
+                    ));
                 }
                 let id = parse_id(nums[0]).ok_or_else(|| err(ln, field, format!("`{}` is not a node id", nums[0])))?;
-                let sibling = |s: &str| s.parse::<usize>().map_err(|_| err(ln, field, format!("`{s}` is not a node id (0 for none)")));
+                let sibling = |s: &str| {
+                    s.parse::<usize>()
+                        .map_err(|_| err(ln, field, format!("`{s}` is not a node id (0 for none)")))
+                };
                 let (pickup, delivery) = (sibling(nums[5])?, sibling(nums[6])?);
-                if pd.insert(id, PdLine { line: ln, pickup, delivery }).is_some() {
+                if pd
+                    .insert(
+                        id,
+                        PdLine {
+                            line: ln,
+                            pickup,
+                            delivery,
+                        },
+                    )
+                    .is_some()
+                {
                     return Err(err(ln, field, format!("node {id} is listed twice")));
                 }
                 pd_order.push(id);
             }
             Section::Depot => {
-                let v: i64 = line.parse().map_err(|_| err(ln, "DEPOT_SECTION", format!("`{line}` is not a node id")))?;
+                let v: i64 = line
+                    .parse()
+                    .map_err(|_| err(ln, "DEPOT_SECTION", format!("`{line}` is not a node id")))?;
                 if v == -1 {
                     section = Section::Header;
                 } else if v > 0 {
@@ -178,18 +226,36 @@ pub fn parse_tsplib(path: &Path, text: &str) -> Result<TsplibInstance, DataError
         return Err(err(end, "NODE_COORD_SECTION", "missing or empty".into()));
     }
     if let Some(d) = dimension.filter(|&d| d != coords.len()) {
-        return Err(err(end, "DIMENSION", format!("says {d} nodes but NODE_COORD_SECTION lists {}", coords.len())));
+        return Err(err(
+            end,
+            "DIMENSION",
+            format!("says {d} nodes but NODE_COORD_SECTION lists {}", coords.len()),
+        ));
     }
     if pd.is_empty() {
-        return Err(err(end, "PICKUP_AND_DELIVERY_SECTION", "missing or empty: a PDTSP file must pair pickups with deliveries".into()));
+        return Err(err(
+            end,
+            "PICKUP_AND_DELIVERY_SECTION",
+            "missing or empty: a PDTSP file must pair pickups with deliveries".into(),
+        ));
     }
     let depot = match depots.as_slice() {
         [] => coord_order[0], // TSPLIB's default: the first node
         [(d, _)] => *d,
-        [_, (_, ln), ..] => return Err(err(*ln, "DEPOT_SECTION", "more than one depot: this is a single-vehicle, single-depot problem".into())),
+        [_, (_, ln), ..] => {
+            return Err(err(
+                *ln,
+                "DEPOT_SECTION",
+                "more than one depot: this is a single-vehicle, single-depot problem".into(),
+            ));
+        }
     };
     if !coords.contains_key(&depot) {
-        return Err(err(depots.first().map_or(end, |d| d.1), "DEPOT_SECTION", format!("depot {depot} has no coordinates")));
+        return Err(err(
+            depots.first().map_or(end, |d| d.1),
+            "DEPOT_SECTION",
+            format!("depot {depot} has no coordinates"),
+        ));
     }
 
     // Pair up: each pickup names its delivery; the delivery must name it back.
@@ -198,33 +264,71 @@ pub fn parse_tsplib(path: &Path, text: &str) -> Result<TsplibInstance, DataError
     for &id in &pd_order {
         let l = &pd[&id];
         if !coords.contains_key(&id) {
-            return Err(err(l.line, field, format!("node {id} has no coordinates in NODE_COORD_SECTION")));
+            return Err(err(
+                l.line,
+                field,
+                format!("node {id} has no coordinates in NODE_COORD_SECTION"),
+            ));
         }
         match (id == depot, l.pickup, l.delivery) {
             (true, 0, 0) => {}
-            (true, _, _) => return Err(err(l.line, field, format!("depot {id} must have pickup and delivery 0"))),
-            (false, 0, 0) => return Err(err(l.line, field, format!("node {id} is neither a pickup nor a delivery (both sibling columns are 0)"))),
+            (true, _, _) => {
+                return Err(err(
+                    l.line,
+                    field,
+                    format!("depot {id} must have pickup and delivery 0"),
+                ));
+            }
+            (false, 0, 0) => {
+                return Err(err(
+                    l.line,
+                    field,
+                    format!("node {id} is neither a pickup nor a delivery (both sibling columns are 0)"),
+                ));
+            }
             (false, p, d) if p != 0 && d != 0 => {
-                return Err(err(l.line, field, format!("node {id} names both a pickup ({p}) and a delivery ({d}) sibling")));
+                return Err(err(
+                    l.line,
+                    field,
+                    format!("node {id} names both a pickup ({p}) and a delivery ({d}) sibling"),
+                ));
             }
             (false, 0, d) => {
-                let back = pd.get(&d).ok_or_else(|| err(l.line, field, format!("pickup {id} names delivery {d}, which the section does not list")))?;
+                let back = pd.get(&d).ok_or_else(|| {
+                    err(
+                        l.line,
+                        field,
+                        format!("pickup {id} names delivery {d}, which the section does not list"),
+                    )
+                })?;
                 if back.pickup != id || back.delivery != 0 {
                     return Err(err(
                         back.line,
                         field,
-                        format!("pickup {id} names delivery {d}, but node {d} names pickup {} and delivery {}", back.pickup, back.delivery),
+                        format!(
+                            "pickup {id} names delivery {d}, but node {d} names pickup {} and delivery {}",
+                            back.pickup, back.delivery
+                        ),
                     ));
                 }
                 pairs.push((id, d));
             }
             (false, p, 0) => {
-                let back = pd.get(&p).ok_or_else(|| err(l.line, field, format!("delivery {id} names pickup {p}, which the section does not list")))?;
+                let back = pd.get(&p).ok_or_else(|| {
+                    err(
+                        l.line,
+                        field,
+                        format!("delivery {id} names pickup {p}, which the section does not list"),
+                    )
+                })?;
                 if back.delivery != id || back.pickup != 0 {
                     return Err(err(
                         back.line,
                         field,
-                        format!("delivery {id} names pickup {p}, but node {p} names pickup {} and delivery {}", back.pickup, back.delivery),
+                        format!(
+                            "delivery {id} names pickup {p}, but node {p} names pickup {} and delivery {}",
+                            back.pickup, back.delivery
+                        ),
                     ));
                 }
             }
@@ -233,8 +337,16 @@ pub fn parse_tsplib(path: &Path, text: &str) -> Result<TsplibInstance, DataError
     }
     let listed = pd_order.len() + usize::from(!pd.contains_key(&depot));
     if listed != coords.len() {
-        let missing = coord_order.iter().find(|id| **id != depot && !pd.contains_key(id)).copied().unwrap_or(0);
-        return Err(err(coords[&missing].1, field, format!("node {missing} has coordinates but is not in PICKUP_AND_DELIVERY_SECTION")));
+        let missing = coord_order
+            .iter()
+            .find(|id| **id != depot && !pd.contains_key(id))
+            .copied()
+            .unwrap_or(0);
+        return Err(err(
+            coords[&missing].1,
+            field,
+            format!("node {missing} has coordinates but is not in PICKUP_AND_DELIVERY_SECTION"),
+        ));
     }
 
     let mut node_ids = vec![depot];
@@ -270,7 +382,10 @@ DEPOT_SECTION\n1\n-1\nEOF\n";
         assert_eq!(t.instance.name, "tiny");
         assert_eq!(t.instance.n_pairs(), 2);
         assert_eq!(t.node_ids, vec![1, 2, 3, 5, 4]);
-        assert_eq!(t.instance.coords(), &[[50.0, 50.0], [10.0, 20.0], [30.0, 40.0], [90.0, 10.0], [70.0, 80.0]]);
+        assert_eq!(
+            t.instance.coords(),
+            &[[50.0, 50.0], [10.0, 20.0], [30.0, 40.0], [90.0, 10.0], [70.0, 80.0]]
+        );
         assert_eq!(t.instance.partner(1), Some(3));
     }
 
@@ -279,7 +394,10 @@ DEPOT_SECTION\n1\n-1\nEOF\n";
         let bad = FILE.replace("5 0 0 1000 0 2 0", "5 0 0 1000 0 3 0");
         let e = parse(&bad).unwrap_err().to_string();
         assert!(e.starts_with("t.pdtsp:"), "{e}");
-        assert!(e.contains("PICKUP_AND_DELIVERY_SECTION") && e.contains("names delivery 5"), "{e}");
+        assert!(
+            e.contains("PICKUP_AND_DELIVERY_SECTION") && e.contains("names delivery 5"),
+            "{e}"
+        );
         let bad = FILE.replace("TYPE : PDTSP", "TYPE : TSP");
         assert!(parse(&bad).unwrap_err().to_string().contains("t.pdtsp:3: field `TYPE`"));
         let bad = FILE.replace("3 30 40", "3 30 nan");

@@ -18,7 +18,12 @@ pub enum ExactError {
         "the exact DP for n = {n} pairs needs {need_mib} MiB (3^{n} x {m} states x 9 bytes), over the limit of {limit_mib} MiB; \
          use the heuristic solver, or raise the limit (--dp-memory-mib) if this machine has the memory"
     )]
-    TooLarge { n: usize, m: usize, need_mib: u64, limit_mib: u64 },
+    TooLarge {
+        n: usize,
+        m: usize,
+        need_mib: u64,
+        limit_mib: u64,
+    },
 }
 
 /// Bytes the DP needs for `n` pairs (`None` when it overflows `u64`).

@@ -1,9 +1,13 @@
 //! Construction heuristics and the combined heuristic solver.
 
-use super::local_search::{local_search_with, best_pair_insertion};
+use super::local_search::{best_pair_insertion, local_search_with};
 use super::{Dist, Solution};
 use crate::instance::Instance;
+use crate::rng::Pcg64;
 use crate::tour::tour_cost;
+
+/// Independent searches the round budget is split over.
+const RESTARTS: usize = 4;
 
 /// The data README's "greedy" tour: from the depot always go to the closest
 /// unvisited pickup, or unvisited delivery whose pickup is done (ties: lower
@@ -30,46 +34,144 @@ pub fn nearest_neighbour(inst: &Instance) -> Vec<usize> {
 /// insertion (pickup before delivery) adds the least length.
 pub fn cheapest_insertion(inst: &Instance) -> Vec<usize> {
     let dist = Dist::new(inst);
-    cheapest_insertion_with(&dist, inst.n_pairs())
-}
-
-pub(crate) fn cheapest_insertion_with(dist: &Dist, n: usize) -> Vec<usize> {
     let mut route = vec![0usize];
-    let mut left: Vec<usize> = (1..=n).collect();
-    while !left.is_empty() {
-        let (k, ins) = left
-            .iter()
-            .enumerate()
-            .map(|(k, &p)| (k, best_pair_insertion(dist, &route, p, p + n)))
-            .min_by(|a, b| a.1.delta.total_cmp(&b.1.delta))
-            .expect("left is not empty");
-        let p = left.swap_remove(k);
-        ins.apply(&mut route, p, p + n);
-    }
+    insert_pairs(&dist, &mut route, (1..=inst.n_pairs()).collect(), inst.n_pairs());
     route.remove(0);
     route
 }
 
-/// Cheapest insertion and nearest neighbour, each improved by
-/// [`local_search`](super::local_search), the better kept: never worse than
-/// the nearest-neighbour tour by construction, since local search only
-/// accepts improving moves.
+/// Inserts the pickups `left` (and their deliveries) into the closed `route`
+/// (`route[0]` is the depot), cheapest pair first.
+fn insert_pairs(dist: &Dist, route: &mut Vec<usize>, mut left: Vec<usize>, n: usize) {
+    while !left.is_empty() {
+        let (k, ins) = left
+            .iter()
+            .enumerate()
+            .map(|(k, &p)| (k, best_pair_insertion(dist, route, p, p + n)))
+            .min_by(|a, b| a.1.delta.total_cmp(&b.1.delta))
+            .expect("left is not empty");
+        let p = left.swap_remove(k);
+        ins.apply(route, p, p + n);
+    }
+}
+
+/// The heuristic solver for any size:
+/// 1. cheapest insertion and nearest neighbour, each improved by
+///    [`local_search`](super::local_search), the better kept (so never worse
+///    than the nearest-neighbour tour: local search only accepts improvements);
+/// 2. `iterations` rounds of ruin and recreate: remove a few pairs (a random
+///    pair and its nearest pairs, or random pairs), reinsert them (cheapest
+///    first, or in random order each at its best place), local search again; a new tour is accepted below a threshold
+///    that shrinks linearly to zero. The rounds are split over four searches,
+///    the first from the best construction and the others from random-order
+///    insertions, and the best tour of all is returned.
+///
+/// Deterministic: the perturbations draw from a fixed seed.
 #[derive(Clone, Debug, Default)]
-pub struct HeuristicSolver;
+pub struct HeuristicSolver {
+    /// Ruin-and-recreate rounds; `None` scales them with the size
+    /// ([`HeuristicSolver::auto_iterations`]).
+    pub iterations: Option<usize>,
+    pub seed: u64,
+}
 
 impl HeuristicSolver {
+    /// 20 000 / n rounds, between 100 and 2000: small instances are cheap to
+    /// search thoroughly, and pdp500 (n = 250) stays around a second.
+    pub fn auto_iterations(n: usize) -> usize {
+        (20_000 / n.max(1)).clamp(100, 2000)
+    }
+
     pub fn solve(&self, inst: &Instance) -> Solution {
         let dist = Dist::new(inst);
         let n = inst.n_pairs();
-        let starts = [cheapest_insertion_with(&dist, n), nearest_neighbour(inst)];
-        starts
-            .into_iter()
-            .map(|t| {
-                let tour = local_search_with(&dist, n, &t);
-                let cost = tour_cost(inst, &tour);
-                Solution { tour, cost }
-            })
-            .min_by(|a, b| a.cost.total_cmp(&b.cost))
-            .expect("two starts")
+        let local = |tour: &[usize]| {
+            let tour = local_search_with(&dist, n, tour);
+            let cost = tour_cost(inst, &tour);
+            Solution { tour, cost }
+        };
+        let a = local(&cheapest_insertion(inst));
+        let b = local(&nearest_neighbour(inst));
+        let mut best = if a.cost <= b.cost { a } else { b };
+        let iterations = self.iterations.unwrap_or_else(|| Self::auto_iterations(n));
+        if n < 2 || iterations == 0 {
+            return best;
+        }
+        let mut rng = Pcg64::seed_entropy(&[self.seed, n as u64]);
+        let max_ruin = (n / 2).max(3).min(n).min(25);
+        let start_threshold = 0.005;
+        let per_start = iterations.div_ceil(RESTARTS);
+        for restart in 0..RESTARTS {
+            // The first search starts from the best construction, the others
+            // from random-order insertions: independent basins.
+            let mut current = if restart == 0 {
+                best.clone()
+            } else {
+                let mut route = vec![0];
+                let order = random_pairs(n, &mut rng, n);
+                for p in order {
+                    best_pair_insertion(&dist, &route, p, p + n).apply(&mut route, p, p + n);
+                }
+                route.remove(0);
+                local(&route)
+            };
+            for it in 0..per_start {
+                let k = 1 + (rng.next_u64() % max_ruin as u64) as usize;
+                let removed = if rng.next_u64().is_multiple_of(2) {
+                    nearby_pairs(inst, &mut rng, k)
+                } else {
+                    random_pairs(n, &mut rng, k)
+                };
+                let mut route = vec![0];
+                route.extend(
+                    current
+                        .tour
+                        .iter()
+                        .copied()
+                        .filter(|&v| !removed.contains(&(if v > n { v - n } else { v }))),
+                );
+                if rng.next_u64().is_multiple_of(2) {
+                    insert_pairs(&dist, &mut route, removed, n);
+                } else {
+                    // Random order, each pair at its best place: more diverse than
+                    // cheapest-first, which tends to rebuild the tour it ruined.
+                    for p in removed {
+                        best_pair_insertion(&dist, &route, p, p + n).apply(&mut route, p, p + n);
+                    }
+                }
+                route.remove(0);
+                let cand = local(&route);
+                let threshold = start_threshold * (1.0 - it as f64 / per_start as f64);
+                if cand.cost < current.cost * (1.0 + threshold) {
+                    current = cand;
+                }
+                if current.cost < best.cost - 1e-12 {
+                    best = current.clone();
+                }
+            }
+        }
+        best
     }
+}
+
+/// A random pickup and the `k - 1` pairs closest to it (pickup-to-pickup plus
+/// delivery-to-delivery distance): removing neighbours lets them be reordered.
+fn nearby_pairs(inst: &Instance, rng: &mut Pcg64, k: usize) -> Vec<usize> {
+    let n = inst.n_pairs();
+    let seed = 1 + (rng.next_u64() % n as u64) as usize;
+    let mut others: Vec<(f64, usize)> = (1..=n)
+        .map(|p| (inst.dist(seed, p) + inst.dist(seed + n, p + n), p))
+        .collect();
+    others.sort_by(|a, b| a.0.total_cmp(&b.0));
+    others.into_iter().take(k).map(|(_, p)| p).collect()
+}
+
+fn random_pairs(n: usize, rng: &mut Pcg64, k: usize) -> Vec<usize> {
+    let mut all: Vec<usize> = (1..=n).collect();
+    for i in 0..k.min(n) {
+        let j = i + (rng.next_u64() % (n - i) as u64) as usize;
+        all.swap(i, j);
+    }
+    all.truncate(k.min(n));
+    all
 }

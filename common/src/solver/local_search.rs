@@ -12,6 +12,11 @@
 //!   moving earlier stops at the pickup of a delivery in the segment.
 //! * pair relocation: take a pickup and its delivery out and reinsert both at
 //!   their best feasible places.
+//! * double reversal: reverse two adjacent segments `A B -> rev(A) rev(B)` at
+//!   once (a 3-opt move), feasible iff neither holds a complete pair. It turns
+//!   a tour that sweeps the pickup and the delivery clusters in the wrong
+//!   rotation into the right one, which no single 2-opt can do without first
+//!   breaking precedence or getting longer.
 
 use super::Dist;
 use crate::instance::Instance;
@@ -39,6 +44,9 @@ pub(crate) fn local_search_with(dist: &Dist, n: usize, tour: &[usize]) -> Vec<us
         let mut improved = ls.two_opt();
         improved |= ls.or_opt();
         improved |= ls.relocate_pairs();
+        if !improved {
+            improved = ls.double_reversal();
+        }
         if !improved {
             break;
         }
@@ -165,6 +173,37 @@ impl Search<'_> {
             }
         }
         improved
+    }
+
+    fn double_reversal(&mut self) -> bool {
+        let l = self.route.len();
+        for i in 1..l {
+            for j in i..l - 1 {
+                let vj = self.route[j];
+                if self.is_delivery(vj) && self.pos[vj - self.n] >= i {
+                    break; // A = route[i..=j] holds a complete pair
+                }
+                let (a, b, c, d) = (self.route[i - 1], self.route[i], vj, self.route[j + 1]);
+                let base = self.d(a, b) + self.d(c, d);
+                for k in (j + 1)..l {
+                    let e = self.route[k];
+                    if self.is_delivery(e) && self.pos[e - self.n] > j {
+                        break; // B = route[j+1..=k] holds a complete pair
+                    }
+                    let f = self.at(k + 1);
+                    let delta = self.d(a, c) + self.d(b, e) + self.d(d, f) - base - self.d(e, f);
+                    if delta < -EPS {
+                        self.route[i..=j].reverse();
+                        self.route[j + 1..=k].reverse();
+                        for p in i..=k {
+                            self.pos[self.route[p]] = p;
+                        }
+                        return true; // indices above are stale now
+                    }
+                }
+            }
+        }
+        false
     }
 
     fn or_opt(&mut self) -> bool {

@@ -1,0 +1,148 @@
+//! `learner eval` and `learner generate` as a user runs them: real processes,
+//! real files.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn data_dir() -> PathBuf {
+    std::env::var("CAADRL_DATA_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"))
+}
+
+fn learner(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(args)
+        .output()
+        .expect("learner runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn p(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+#[test]
+fn exact_eval_matches_references_and_writes_feasible_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.jsonl");
+    let data = data_dir().join("pdp10-cluster-v.jsonl");
+    let o = learner(&["eval", "--data", p(&data), "--solver", "exact", "--out", p(&out)]);
+    assert!(o.status.success(), "{}", text(&o));
+    let t = text(&o);
+    assert!(t.contains("using references from"), "{t}");
+    assert!(t.contains("over 100 instances with a reference (0 without)"), "{t}");
+    let gap_line = t.lines().find(|l| l.starts_with("mean gap")).unwrap();
+    let gap: f64 = gap_line.split_whitespace().nth(2).unwrap().parse().unwrap();
+    assert!(gap.abs() < 1e-4, "{gap_line}");
+    let insts = common::data::read_instances(&data).unwrap().items;
+    let lines = common::data::read_solutions(&out).unwrap().strict().unwrap();
+    assert_eq!(lines.len(), 100);
+    for (i, l) in insts.iter().zip(&lines) {
+        assert_eq!(i.name, l.name);
+        let cost = common::tour::checked_cost(i, &l.tour).unwrap();
+        assert!((cost - l.cost).abs() < 1e-12);
+        assert!(l.time_s >= 0.0);
+    }
+}
+
+#[test]
+fn exact_refuses_instances_too_large_for_memory() {
+    let data = data_dir().join("pdp80-cluster-v.jsonl");
+    let o = learner(&["eval", "--data", p(&data), "--solver", "exact"]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("n = 40 pairs needs"), "{}", text(&o));
+}
+
+#[test]
+fn bad_lines_refuse_the_file_unless_skip_bad() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.jsonl");
+    let good = std::fs::read_to_string(data_dir().join("pdp10-uniform-v.jsonl")).unwrap();
+    let mut lines: Vec<&str> = good.lines().take(3).collect();
+    let truncated = &lines[1][..40].to_string();
+    lines[1] = truncated;
+    std::fs::write(&bad, lines.join("\n")).unwrap();
+    let o = learner(&["eval", "--data", p(&bad), "--solver", "nearest", "--no-refs"]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(t.contains("bad.jsonl:2: invalid JSON"), "{t}");
+    assert!(t.contains("--skip-bad"), "{t}");
+    let o = learner(&[
+        "eval",
+        "--data",
+        p(&bad),
+        "--solver",
+        "nearest",
+        "--no-refs",
+        "--skip-bad",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let t = text(&o);
+    assert!(t.contains("read 2, skipped 1"), "{t}");
+    assert!(t.contains("(2 instances, 1 bad lines skipped)"), "{t}");
+}
+
+#[test]
+fn tsplib_files_are_solved_and_their_errors_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("tiny.pdtsp");
+    let body = "NAME : tiny\nTYPE : PDTSP\nDIMENSION : 5\nEDGE_WEIGHT_TYPE : EUC_2D\nNODE_COORD_SECTION\n\
+1 50 50\n2 10 20\n3 30 40\n4 70 80\n5 90 10\nPICKUP_AND_DELIVERY_SECTION\n1 0 0 0 0 0 0\n2 0 0 0 0 0 5\n\
+3 0 0 0 0 0 4\n4 0 0 0 0 3 0\n5 0 0 0 0 2 0\nDEPOT_SECTION\n1\n-1\nEOF\n";
+    std::fs::write(&f, body).unwrap();
+    let o = learner(&["eval", "--data", p(&f), "--solver", "exact"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("(1 instances)"));
+    std::fs::write(&f, body.replace("5 0 0 0 0 2 0", "5 0 0 0 0 3 0")).unwrap();
+    let o = learner(&["eval", "--data", p(&f), "--solver", "exact"]);
+    assert!(!o.status.success());
+    let t = text(&o);
+    assert!(
+        t.contains("tiny.pdtsp:") && t.contains("field `PICKUP_AND_DELIVERY_SECTION`"),
+        "{t}"
+    );
+}
+
+#[test]
+fn generate_writes_what_eval_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("g.jsonl");
+    let o = learner(&[
+        "generate",
+        "--problem",
+        "pdp20-cluster",
+        "--seed",
+        "710020002",
+        "--count",
+        "100",
+        "--prefix",
+        "pdp20-cluster-v",
+        "--out",
+        p(&out),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    // Same instances as the public file, so the public references apply.
+    let refs = data_dir().join("pdp20-cluster-v.ref.jsonl");
+    let o = learner(&["eval", "--data", p(&out), "--refs", p(&refs), "--solver", "heuristic"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("over 100 instances with a reference"), "{}", text(&o));
+    let o = learner(&[
+        "generate",
+        "--problem",
+        "pdp21-cluster",
+        "--seed",
+        "1",
+        "--out",
+        p(&out),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("even number"), "{}", text(&o));
+}
