@@ -11,9 +11,12 @@
 pub mod data;
 pub mod generator;
 pub mod instance;
+pub mod model;
 pub mod rng;
+pub mod rollout;
 pub mod solver;
 pub mod tour;
+pub mod train;
 
 pub use generator::{Distribution, Generator, ProblemClass};
 pub use instance::{Instance, InstanceError, Role};

@@ -3,7 +3,11 @@
 
 use anyhow::{Context, Result, bail};
 use common::data::{DataError, Dataset, Reference, SolutionRecord, read_any, read_references, write_jsonl};
+use common::model::Backend;
+use common::rng::Pcg64;
+use common::rollout::{Decode, rollout};
 use common::solver::{ExactSolver, HeuristicSolver, Solution, nearest_neighbour};
+use common::train::load_policy;
 use common::{Instance, check_tour, tour_cost};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -20,6 +24,21 @@ pub enum SolverKind {
     Heuristic,
     /// Nearest feasible neighbour: the data README's "greedy" baseline.
     Nearest,
+    /// A trained CAADRL policy (--checkpoint DIR), decoded with --decode.
+    Model,
+}
+
+/// How the model solver decodes.
+#[derive(Clone, Debug)]
+pub struct ModelOptions {
+    pub checkpoint: PathBuf,
+    pub decode: Decode,
+    /// Also decode the eight symmetric copies of each instance, keep the best.
+    pub augment: bool,
+    pub seed: u64,
+    /// Instances encoded and decoded together.
+    pub chunk: usize,
+    pub backend: Backend,
 }
 
 #[derive(Clone, Debug)]
@@ -33,6 +52,8 @@ pub struct EvalOptions {
     pub skip_bad: bool,
     pub dp_memory_mib: u64,
     pub progress: bool,
+    /// Required by the model solver.
+    pub model: Option<ModelOptions>,
 }
 
 /// What `eval` measured.
@@ -88,6 +109,7 @@ impl SolverKind {
             SolverKind::Exact => "exact",
             SolverKind::Heuristic => "heuristic",
             SolverKind::Nearest => "nearest",
+            SolverKind::Model => "model",
         }
     }
 }
@@ -101,6 +123,7 @@ pub fn solve(kind: SolverKind, exact: &ExactSolver, inst: &Instance) -> Result<S
             let cost = tour_cost(inst, &tour);
             Solution { tour, cost }
         }
+        SolverKind::Model => bail!("the model solver decodes batches: use solve_with_model"),
     })
 }
 
@@ -120,26 +143,18 @@ pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
     }
     let bar = progress_bar(instances.len() as u64, opts.progress);
     let start = Instant::now();
-    let solved: Vec<Result<SolutionRecord>> = instances
-        .par_iter()
-        .map(|inst| {
-            let t = Instant::now();
-            let sol = solve(opts.solver, &exact, inst)?;
-            let time_s = t.elapsed().as_secs_f64();
-            check_tour(inst, &sol.tour)
-                .with_context(|| format!("solver produced an infeasible tour for {}", inst.name))?;
-            bar.inc(1);
-            Ok(SolutionRecord {
-                name: inst.name.clone(),
-                cost: sol.cost,
-                tour: sol.tour,
-                time_s,
-            })
-        })
-        .collect();
+    let solved: Vec<Result<SolutionRecord>> = if opts.solver == SolverKind::Model {
+        let m = opts.model.as_ref().context("the model solver needs --checkpoint DIR")?;
+        solve_with_model(&instances, m, &bar)?.into_iter().map(Ok).collect()
+    } else {
+        solve_classical(&instances, opts, &exact, &bar)
+    };
     let wall_s = start.elapsed().as_secs_f64();
     bar.finish_and_clear();
     let records = solved.into_iter().collect::<Result<Vec<_>>>()?;
+    for (inst, r) in instances.iter().zip(&records) {
+        check_tour(inst, &r.tour).with_context(|| format!("solver produced an infeasible tour for {}", inst.name))?;
+    }
 
     if let Some(out) = &opts.out {
         write_jsonl(out, &records).with_context(|| format!("cannot write {}", out.display()))?;
@@ -221,4 +236,67 @@ impl EvalSummary {
         );
         s
     }
+}
+
+fn solve_classical(
+    instances: &[Instance],
+    opts: &EvalOptions,
+    exact: &ExactSolver,
+    bar: &ProgressBar,
+) -> Vec<Result<SolutionRecord>> {
+    instances
+        .par_iter()
+        .map(|inst| {
+            let t = Instant::now();
+            let sol = solve(opts.solver, exact, inst)?;
+            let time_s = t.elapsed().as_secs_f64();
+            bar.inc(1);
+            Ok(SolutionRecord {
+                name: inst.name.clone(),
+                cost: sol.cost,
+                tour: sol.tour,
+                time_s,
+            })
+        })
+        .collect()
+}
+
+/// Decodes instances with a checkpoint's policy, `chunk` instances at a time
+/// (instances of one size per batch). `time_s` of each instance is its batch's
+/// wall time divided by the batch size, as the paper counts time per instance.
+pub fn solve_with_model(instances: &[Instance], m: &ModelOptions, bar: &ProgressBar) -> Result<Vec<SolutionRecord>> {
+    let device = m.backend.device().map_err(anyhow::Error::msg)?;
+    let policy = load_policy(&m.checkpoint, &device)?;
+    let mut rng = Pcg64::seed(m.seed);
+    let copies = if m.augment { 8 } else { 1 };
+    let mut out: Vec<Option<SolutionRecord>> = vec![None; instances.len()];
+    // Group by size, keeping file order within a group.
+    let mut by_size: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
+    for (i, inst) in instances.iter().enumerate() {
+        by_size.entry(inst.n_pairs()).or_default().push(i);
+    }
+    for idxs in by_size.values() {
+        for chunk in idxs.chunks(m.chunk.max(1)) {
+            let t = Instant::now();
+            let refs: Vec<&Instance> = chunk
+                .iter()
+                .flat_map(|&i| std::iter::repeat_n(&instances[i], copies))
+                .collect();
+            let syms: Vec<usize> = (0..refs.len()).map(|k| k % copies).collect();
+            let batch = rollout(&policy, &refs, &syms, m.decode, &mut rng);
+            let per = batch.per_instance * copies;
+            let time_s = t.elapsed().as_secs_f64() / chunk.len() as f64;
+            for (&i, rolls) in chunk.iter().zip(batch.rollouts.chunks(per)) {
+                let best = rolls.iter().min_by(|a, b| a.cost.total_cmp(&b.cost)).expect("rollouts");
+                out[i] = Some(SolutionRecord {
+                    name: instances[i].name.clone(),
+                    cost: best.cost,
+                    tour: best.actions.clone(),
+                    time_s,
+                });
+            }
+            bar.inc(chunk.len() as u64);
+        }
+    }
+    Ok(out.into_iter().map(|r| r.expect("every instance decoded")).collect())
 }

@@ -1,5 +1,7 @@
 //! The learner's commands as library functions, so tests and benchmarks call
 //! exactly what the `learner` binary runs.
 
+pub mod bench;
 pub mod eval;
 pub mod generate;
+pub mod local_train;

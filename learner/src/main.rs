@@ -4,7 +4,9 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use common::ProblemClass;
-use learner::eval::{EvalOptions, SolverKind};
+use common::model::Backend;
+use common::rollout::Decode;
+use learner::eval::{EvalOptions, ModelOptions, SolverKind};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -52,6 +54,82 @@ enum Command {
         /// Worker threads (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Model solver: the checkpoint directory (holds state.json and model.bpk).
+        #[arg(long, value_name = "DIR", required_if_eq("solver", "model"))]
+        checkpoint: Option<PathBuf>,
+        /// Model solver: `greedy` (multi-start, one rollout per pickup) or
+        /// `sample:K` (K sampled rollouts per instance); the best tour is kept.
+        #[arg(long, default_value = "greedy", value_name = "greedy|sample:K")]
+        decode: Decode,
+        /// Model solver: 8 also decodes the eight symmetric copies of each
+        /// instance (x8 augmentation) and keeps the best; 1 decodes as given.
+        #[arg(long, default_value_t = 1, value_parser = parse_augment)]
+        augment: usize,
+        /// Model solver: seed of the sampling RNG.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Model solver: instances decoded together in one batch.
+        #[arg(long, default_value_t = 32)]
+        chunk: usize,
+        /// Model solver: burn backend (flex, or ndarray / wgpu when built with those features).
+        #[arg(long, default_value = "flex")]
+        backend: Backend,
+    },
+    /// Measure one speed figure with the default model; prints one JSON line.
+    ///
+    /// The same fields as shared/reference/pomo_reference.py prints for the
+    /// same arguments, so the two can be run side by side.
+    Bench {
+        /// pdpM, M = number of customer nodes (2n).
+        #[arg(long, default_value = "pdp20")]
+        problem: String,
+        #[arg(long, value_enum, default_value_t = learner::bench::What::Train)]
+        what: learner::bench::What,
+        /// Instances per measured run.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Measure for about this long after a warm-up run.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        /// Encoder layers (the default model has 6).
+        #[arg(long, default_value_t = 6)]
+        layers: usize,
+    },
+    /// Train a policy in one process (rollouts and learner steps in turn).
+    ///
+    /// The reference loop of the actor-learner system; handy for small runs.
+    /// Writes a checkpoint to --out every --checkpoint-every steps and at the
+    /// end; --resume continues from the checkpoint in --out.
+    Train {
+        /// Class and distribution, e.g. pdp20-cluster.
+        #[arg(long, value_name = "CLASS")]
+        problem: ProblemClass,
+        /// Learner steps to run in this invocation.
+        #[arg(long, default_value_t = 100)]
+        steps: u64,
+        /// Instances per step (paper: 512), each with n POMO rollouts.
+        #[arg(long, default_value_t = 64)]
+        batch_size: usize,
+        /// Adam learning rate.
+        #[arg(long, default_value_t = 1e-4)]
+        lr: f64,
+        /// Policy configuration as JSON (fields of PolicyConfig; missing ones take the paper's defaults).
+        #[arg(long, value_name = "JSON")]
+        model: Option<String>,
+        /// Seed of the weights and of the training instances.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Checkpoint directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Continue from the checkpoint in --out.
+        #[arg(long)]
+        resume: bool,
+        #[arg(long, default_value_t = 50)]
+        checkpoint_every: u64,
+        /// Validation set evaluated (multi-start greedy) at the end.
+        #[arg(long, value_name = "FILE")]
+        validate: Option<PathBuf>,
     },
     /// Write instances drawn by the seeded generators of shared/data/README.md.
     ///
@@ -86,6 +164,12 @@ fn main() -> Result<()> {
             skip_bad,
             dp_memory_mib,
             threads,
+            checkpoint,
+            decode,
+            augment,
+            seed,
+            chunk,
+            backend,
         } => {
             if let Some(t) = threads {
                 rayon::ThreadPoolBuilder::new().num_threads(t.max(1)).build_global()?;
@@ -99,6 +183,14 @@ fn main() -> Result<()> {
                 skip_bad,
                 dp_memory_mib,
                 progress: std::io::stderr().is_terminal(),
+                model: checkpoint.map(|checkpoint| ModelOptions {
+                    checkpoint,
+                    decode,
+                    augment: augment == 8,
+                    seed,
+                    chunk,
+                    backend,
+                }),
             };
             let summary = learner::eval::run(&opts)?;
             println!("{}", summary.render(&opts));
@@ -110,6 +202,55 @@ fn main() -> Result<()> {
             prefix,
             out,
         } => learner::generate::run(problem, seed, count, prefix.as_deref(), &out)?,
+        Command::Bench {
+            problem,
+            what,
+            batch,
+            seconds,
+            layers,
+        } => {
+            let r = learner::bench::run(&learner::bench::BenchOptions {
+                problem,
+                what,
+                batch,
+                seconds,
+                layers,
+            })?;
+            println!("{}", serde_json::to_string(&r)?);
+        }
+        Command::Train {
+            problem,
+            steps,
+            batch_size,
+            lr,
+            model,
+            seed,
+            out,
+            resume,
+            checkpoint_every,
+            validate,
+        } => learner::local_train::run(&learner::local_train::LocalTrain {
+            problem,
+            steps,
+            batch_size,
+            lr,
+            model,
+            seed,
+            out,
+            resume,
+            checkpoint_every,
+            validate,
+        })?,
     }
     Ok(())
+}
+
+fn parse_augment(s: &str) -> Result<usize, String> {
+    match s {
+        "1" => Ok(1),
+        "8" => Ok(8),
+        _ => Err(format!(
+            "`{s}`: --augment takes 1 (none) or 8 (the eight symmetries of the unit square)"
+        )),
+    }
 }

@@ -1,0 +1,159 @@
+//! The Dynamic Dual-Decoder (paper Section 4.3): two pointer decoders and the
+//! gate that mixes them.
+
+use super::attention::{merge_heads, scaled_dot_product, split_heads};
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::{log_softmax, relu};
+use burn::tensor::{Device, Int, Tensor};
+
+/// A pointer decoder: an 8-head glimpse of the node embeddings under the
+/// feasibility mask, an output projection, and single-head logits
+/// `u_i = g . h_i / sqrt(d)`, clipped as `C tanh(u)`, masked, log-softmax.
+///
+/// Its query is the sum of two linear maps, `W_a a + W_b b`:
+/// * intra-cluster decoder: a = h_first (the node by which the route entered
+///   its current cluster), b = h_last (the current node);
+/// * inter-cluster decoder: a = h_last, b = mean of h over the current node's cluster.
+///
+/// The query is linear in a and b, so both maps are applied once per instance
+/// to every node (and every cluster mean) in [`PointerDecoder::precompute`];
+/// each decoding step then only gathers rows.
+#[derive(Module, Debug)]
+pub struct PointerDecoder {
+    wq_a: Linear,
+    wq_b: Linear,
+    wk: Linear,
+    wv: Linear,
+    combine: Linear,
+    n_heads: usize,
+    logit_clip: f64,
+}
+
+/// What a pointer decoder precomputes per batch of instances.
+#[derive(Clone, Debug)]
+pub struct PointerCache {
+    /// [B * N, d]: W_a applied to every node, flattened for row selection.
+    qa: Tensor<2>,
+    /// [B * S, d]: W_b applied to every node (S = N) or cluster mean (S = 3).
+    qb: Tensor<2>,
+    /// [B, heads, N, dk]
+    k: Tensor<4>,
+    /// [B, heads, N, dk]
+    v: Tensor<4>,
+    /// [B, d, N]: the single-head logit keys (node embeddings, transposed).
+    keys_t: Tensor<3>,
+}
+
+impl PointerDecoder {
+    pub fn new(d_model: usize, n_heads: usize, logit_clip: f64, device: &Device) -> Self {
+        let lin = || LinearConfig::new(d_model, d_model).with_bias(false).init(device);
+        PointerDecoder {
+            wq_a: lin(),
+            wq_b: lin(),
+            wk: lin(),
+            wv: lin(),
+            combine: LinearConfig::new(d_model, d_model).init(device),
+            n_heads,
+            logit_clip,
+        }
+    }
+
+    /// h [B, N, d] (sources of a and the keys), b_source [B, S, d] (sources of b).
+    pub fn precompute(&self, h: &Tensor<3>, b_source: &Tensor<3>) -> PointerCache {
+        let [b, n, d] = h.dims();
+        let s = b_source.dims()[1];
+        PointerCache {
+            qa: self.wq_a.forward(h.clone()).reshape([b * n, d]),
+            qb: self.wq_b.forward(b_source.clone()).reshape([b * s, d]),
+            k: split_heads(self.wk.forward(h.clone()), self.n_heads),
+            v: split_heads(self.wv.forward(h.clone()), self.n_heads),
+            keys_t: h.clone().swap_dims(1, 2),
+        }
+    }
+
+    /// Log-probabilities over the nodes for Q queries per instance.
+    /// `a_rows`, `b_rows`: [B * Q] row indices into the flattened caches;
+    /// `mask`: [B, Q, N] additive (0 feasible, MASKED not).
+    /// Returns [B, Q, N].
+    pub fn log_probs(
+        &self,
+        cache: &PointerCache,
+        a_rows: Tensor<1, Int>,
+        b_rows: Tensor<1, Int>,
+        mask: Tensor<3>,
+    ) -> Tensor<3> {
+        let [b, q, n] = mask.dims();
+        let d = cache.qa.dims()[1];
+        let query = (cache.qa.clone().select(0, a_rows) + cache.qb.clone().select(0, b_rows)).reshape([b, q, d]);
+        let glimpse = scaled_dot_product(
+            split_heads(query, self.n_heads),
+            cache.k.clone(),
+            cache.v.clone(),
+            Some(mask.clone().reshape([b, 1, q, n])),
+        );
+        let g = self.combine.forward(merge_heads(glimpse));
+        let u = g.matmul(cache.keys_t.clone()).div_scalar((d as f64).sqrt());
+        let clipped = u.tanh().mul_scalar(self.logit_clip);
+        log_softmax(clipped + mask, 2)
+    }
+}
+
+/// The gate (paper Section 4.3): an MLP over [h_last, mean of the current
+/// cluster, mean of the other customer cluster] -> p_stay. Its first layer,
+/// Linear(3d, d) on the concatenation, is kept as three d x d blocks (one bias),
+/// which is the same map and lets each block be applied once per instance.
+#[derive(Module, Debug)]
+pub struct Gate {
+    w_last: Linear,
+    w_current: Linear,
+    w_other: Linear,
+    out: Linear,
+}
+
+#[derive(Clone, Debug)]
+pub struct GateCache {
+    /// [B * N, d]
+    last: Tensor<2>,
+    /// [B * 3, d]
+    current: Tensor<2>,
+    /// [B * 3, d]
+    other: Tensor<2>,
+}
+
+impl Gate {
+    pub fn new(d_model: usize, device: &Device) -> Self {
+        Gate {
+            w_last: LinearConfig::new(d_model, d_model).init(device),
+            w_current: LinearConfig::new(d_model, d_model).with_bias(false).init(device),
+            w_other: LinearConfig::new(d_model, d_model).with_bias(false).init(device),
+            out: LinearConfig::new(d_model, 1).init(device),
+        }
+    }
+
+    /// h [B, N, d], clusters [B, 3, d]
+    pub fn precompute(&self, h: &Tensor<3>, clusters: &Tensor<3>) -> GateCache {
+        let [b, n, d] = h.dims();
+        GateCache {
+            last: self.w_last.forward(h.clone()).reshape([b * n, d]),
+            current: self.w_current.forward(clusters.clone()).reshape([b * 3, d]),
+            other: self.w_other.forward(clusters.clone()).reshape([b * 3, d]),
+        }
+    }
+
+    /// The gate's logit z (p_stay = sigmoid(z)), [B, Q, 1], from [B * Q] row indices.
+    pub fn logit(
+        &self,
+        cache: &GateCache,
+        b: usize,
+        q: usize,
+        last_rows: Tensor<1, Int>,
+        current_rows: Tensor<1, Int>,
+        other_rows: Tensor<1, Int>,
+    ) -> Tensor<3> {
+        let hidden = cache.last.clone().select(0, last_rows)
+            + cache.current.clone().select(0, current_rows)
+            + cache.other.clone().select(0, other_rows);
+        self.out.forward(relu(hidden)).reshape([b, q, 1])
+    }
+}

@@ -1,0 +1,238 @@
+//! The encoder: initial embedding, depot cross-attention, then L
+//! cluster-aware layers (paper Section 4.2).
+
+use super::attention::{MASKED, QkvProjection};
+use super::config::{Norm, PolicyConfig, Variant};
+use burn::module::{Module, Param};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+/// Position-wise feed-forward: Linear(d, d_ff), ReLU, Linear(d_ff, d).
+#[derive(Module, Debug)]
+pub struct FeedForward {
+    w1: Linear,
+    w2: Linear,
+}
+
+impl FeedForward {
+    pub fn new(d_model: usize, d_ff: usize, device: &Device) -> Self {
+        FeedForward {
+            w1: LinearConfig::new(d_model, d_ff).init(device),
+            w2: LinearConfig::new(d_ff, d_model).init(device),
+        }
+    }
+
+    /// [B, S, d] -> [B, S, d]
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        self.w2.forward(relu(self.w1.forward(x)))
+    }
+}
+
+/// Instance normalisation (statistics over the nodes of an instance, per
+/// channel) or layer normalisation (over the channels of a node), each with a
+/// learned scale and shift.
+#[derive(Module, Debug)]
+pub struct Normalization {
+    gamma: Param<Tensor<1>>,
+    beta: Param<Tensor<1>>,
+    /// Dimension of [B, N, d] the statistics run over: 1 instance, 2 layer.
+    dim: usize,
+}
+
+impl Normalization {
+    pub fn new(norm: Norm, d_model: usize, device: &Device) -> Self {
+        Normalization {
+            gamma: Param::from_tensor(Tensor::ones([d_model], device)),
+            beta: Param::from_tensor(Tensor::zeros([d_model], device)),
+            dim: match norm {
+                Norm::Instance => 1,
+                Norm::Layer => 2,
+            },
+        }
+    }
+
+    /// [B, N, d] -> [B, N, d]
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let d = x.dims()[2];
+        let mean = x.clone().mean_dim(self.dim);
+        let centred = x - mean;
+        let var = centred.clone().square().mean_dim(self.dim);
+        let normed = centred / (var + 1e-5).sqrt();
+        normed * self.gamma.val().reshape([1, 1, d]) + self.beta.val().reshape([1, 1, d])
+    }
+}
+
+/// Linear maps of the depot's and the customers' features to d_model.
+#[derive(Module, Debug)]
+pub struct InitialEmbedding {
+    depot: Linear,
+    node: Linear,
+}
+
+impl InitialEmbedding {
+    pub fn new(cfg: &PolicyConfig, device: &Device) -> Self {
+        InitialEmbedding {
+            depot: LinearConfig::new(cfg.input_features.depot_dim(), cfg.d_model).init(device),
+            node: LinearConfig::new(cfg.input_features.node_dim(), cfg.d_model).init(device),
+        }
+    }
+
+    /// depot [B, 1, f_depot], customers [B, 2n, f_node] -> ([B, 1, d], [B, 2n, d])
+    pub fn forward(&self, depot: Tensor<3>, customers: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
+        (self.depot.forward(depot), self.node.forward(customers))
+    }
+}
+
+/// The depot embedding queries all customers (paper Section 4.2, "depot
+/// cross-attention"), then add and feed-forward. Like the code, no
+/// normalisation here.
+#[derive(Module, Debug)]
+pub struct DepotCrossAttention {
+    qkv: QkvProjection,
+    combine: Linear,
+    ff: FeedForward,
+    n_heads: usize,
+}
+
+impl DepotCrossAttention {
+    pub fn new(cfg: &PolicyConfig, device: &Device) -> Self {
+        DepotCrossAttention {
+            qkv: QkvProjection::new(cfg.d_model, device),
+            combine: LinearConfig::new(cfg.d_model, cfg.d_model).init(device),
+            ff: FeedForward::new(cfg.d_model, cfg.d_ff, device),
+            n_heads: cfg.n_heads,
+        }
+    }
+
+    /// depot [B, 1, d], customers [B, 2n, d] -> depot [B, 1, d]
+    pub fn forward(&self, depot: Tensor<3>, customers: Tensor<3>) -> Tensor<3> {
+        let attended = self
+            .combine
+            .forward(self.qkv.attend(depot.clone(), customers, self.n_heads, None));
+        let x = depot + attended;
+        x.clone() + self.ff.forward(x)
+    }
+}
+
+/// Attention masks of one problem size: they depend only on node roles, which
+/// the index convention fixes, so they are built once per size.
+#[derive(Clone, Debug)]
+pub struct EncoderMasks {
+    /// [1, 1, N, N]: 0 within the same cluster (role), MASKED across.
+    pub cluster: Tensor<4>,
+    /// Heter-AM's four many-key relations (pickup -> pickups, pickup ->
+    /// deliveries, delivery -> deliveries, delivery -> pickups): additive bias
+    /// [1, 1, N, N] and the rows they apply to [1, N, 1] (1.0 for its query nodes).
+    pub heter: Vec<(Tensor<4>, Tensor<3>)>,
+    /// [N] each node's partner (the depot its own), for Heter-AM's pair relation.
+    pub partner: Tensor<1, Int>,
+    /// [1, N, 1] pickup rows and delivery rows.
+    pub pickup_rows: Tensor<3>,
+    pub delivery_rows: Tensor<3>,
+}
+
+impl EncoderMasks {
+    pub fn new(n_pairs: usize, device: &Device) -> Self {
+        let n = n_pairs;
+        let m = 2 * n + 1;
+        let role = |i: usize| crate::instance::role_of(i, n) as u8;
+        let bias = |allowed: &dyn Fn(usize, usize) -> bool| {
+            let v: Vec<f32> = (0..m * m)
+                .map(|k| if allowed(k / m, k % m) { 0.0 } else { MASKED })
+                .collect();
+            Tensor::<4>::from_data(TensorData::new(v, [1, 1, m, m]), device)
+        };
+        let rows = |sel: &dyn Fn(usize) -> bool| {
+            let v: Vec<f32> = (0..m).map(|i| if sel(i) { 1.0 } else { 0.0 }).collect();
+            Tensor::<3>::from_data(TensorData::new(v, [1, m, 1]), device)
+        };
+        let is_p = |i: usize| role(i) == 1;
+        let is_d = |i: usize| role(i) == 2;
+        // For rows outside a relation every key is allowed: their output is zeroed by `rows`.
+        let heter = vec![
+            (bias(&|i, j| !is_p(i) || is_p(j)), rows(&is_p)),
+            (bias(&|i, j| !is_p(i) || is_d(j)), rows(&is_p)),
+            (bias(&|i, j| !is_d(i) || is_d(j)), rows(&is_d)),
+            (bias(&|i, j| !is_d(i) || is_p(j)), rows(&is_d)),
+        ];
+        let partner: Vec<i64> = (0..m).map(|i| if is_p(i) { i + n } else if is_d(i) { i - n } else { i } as i64).collect();
+        EncoderMasks {
+            cluster: bias(&|i, j| role(i) == role(j)),
+            heter,
+            partner: Tensor::<1, Int>::from_data(TensorData::new(partner, [m]), device),
+            pickup_rows: rows(&is_p),
+            delivery_rows: rows(&is_d),
+        }
+    }
+}
+
+/// One encoder layer (paper Section 4.2): attention branches in parallel on
+/// the layer input H, each with its own Q/K/V weights, summed before one
+/// combining projection (H_fused = H_G + H_C), then add & norm, feed-forward,
+/// add & norm. Branches: global always; intra-cluster for the cluster-aware
+/// variants; Heter-AM's relations for `heter`: each pickup attends to all
+/// pickups and to all deliveries, each delivery to all deliveries and to all
+/// pickups, and each node to its partner. An attention with a single key is
+/// a value projection of that key (its softmax is 1 whatever Q and K), so the
+/// pair relation is written as one: `W_v h_partner`. (Heter-AM's code takes one
+/// softmax over all relations' scores together; here each relation has its own.)
+#[derive(Module, Debug)]
+pub struct ClusterAwareEncoderLayer {
+    global: QkvProjection,
+    cluster: Option<QkvProjection>,
+    heter: Vec<QkvProjection>,
+    /// Heter-AM's pair relation: pickup <- its delivery, delivery <- its pickup.
+    pair: Vec<Linear>,
+    combine: Linear,
+    norm1: Normalization,
+    ff: FeedForward,
+    norm2: Normalization,
+    n_heads: usize,
+}
+
+impl ClusterAwareEncoderLayer {
+    pub fn new(cfg: &PolicyConfig, device: &Device) -> Self {
+        let d = cfg.d_model;
+        ClusterAwareEncoderLayer {
+            global: QkvProjection::new(d, device),
+            cluster: cfg.variant.cluster_attention().then(|| QkvProjection::new(d, device)),
+            heter: if cfg.variant == Variant::Heter {
+                (0..4).map(|_| QkvProjection::new(d, device)).collect()
+            } else {
+                Vec::new()
+            },
+            pair: if cfg.variant == Variant::Heter {
+                (0..2)
+                    .map(|_| LinearConfig::new(d, d).with_bias(false).init(device))
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            combine: LinearConfig::new(d, d).init(device),
+            norm1: Normalization::new(cfg.norm, d, device),
+            ff: FeedForward::new(d, cfg.d_ff, device),
+            norm2: Normalization::new(cfg.norm, d, device),
+            n_heads: cfg.n_heads,
+        }
+    }
+
+    /// [B, N, d] -> [B, N, d]
+    pub fn forward(&self, h: Tensor<3>, masks: &EncoderMasks) -> Tensor<3> {
+        let mut fused = self.global.attend(h.clone(), h.clone(), self.n_heads, None);
+        if let Some(cluster) = &self.cluster {
+            fused = fused + cluster.attend(h.clone(), h.clone(), self.n_heads, Some(masks.cluster.clone()));
+        }
+        for (branch, (bias, rows)) in self.heter.iter().zip(&masks.heter) {
+            fused = fused + branch.attend(h.clone(), h.clone(), self.n_heads, Some(bias.clone())) * rows.clone();
+        }
+        if let [to_pickup, to_delivery] = &self.pair[..] {
+            let partner = h.clone().select(1, masks.partner.clone());
+            fused = fused
+                + to_pickup.forward(partner.clone()) * masks.pickup_rows.clone()
+                + to_delivery.forward(partner) * masks.delivery_rows.clone();
+        }
+        let x = self.norm1.forward(h + self.combine.forward(fused));
+        self.norm2.forward(x.clone() + self.ff.forward(x))
+    }
+}

@@ -1,0 +1,255 @@
+//! The CAADRL policy network (paper Section 4), in burn: one code path for
+//! every backend, chosen at run time by the [`Device`].
+//!
+//! * [`encoder`]: initial embedding, depot cross-attention, cluster-aware layers;
+//! * [`decoder`]: the two pointer decoders and the gate;
+//! * [`Policy::log_probs`]: the dual decoder's policy for any batch of decoding
+//!   contexts ([`Queries`]): one rollout step (Q = rollouts) or all steps of
+//!   all rollouts at once for the learner (Q = rollouts x steps).
+
+pub mod attention;
+pub mod config;
+pub mod decoder;
+pub mod encoder;
+pub mod features;
+
+pub use config::{InputFeatures, Mixture, Norm, PolicyConfig, PomoStart, Variant};
+
+use crate::instance::{Instance, role_of};
+use attention::MASKED;
+use burn::module::Module;
+use burn::tensor::activation::{log_softmax, softplus};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use decoder::{Gate, GateCache, PointerCache, PointerDecoder};
+use encoder::{ClusterAwareEncoderLayer, DepotCrossAttention, EncoderMasks, InitialEmbedding};
+use serde::{Deserialize, Serialize};
+
+/// Which burn backend runs the model, chosen at run time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// burn's pure-Rust CPU backend (the default; cargo feature `flex`).
+    #[default]
+    Flex,
+    /// burn-ndarray, deprecated by burn 0.22 (cargo feature `ndarray`).
+    Ndarray,
+    /// GPUs through wgpu (cargo feature `wgpu`).
+    Wgpu,
+}
+
+impl Backend {
+    /// The device, or an error naming the cargo feature this build lacks.
+    pub fn device(self) -> Result<Device, String> {
+        let missing = |f: &str| {
+            Err(format!(
+                "this build has no `{f}` backend: rebuild with `--features {f}`"
+            ))
+        };
+        match self {
+            #[cfg(feature = "flex")]
+            Backend::Flex => Ok(Device::flex()),
+            #[cfg(feature = "ndarray")]
+            #[allow(deprecated)]
+            Backend::Ndarray => Ok(Device::ndarray()),
+            #[cfg(feature = "wgpu")]
+            Backend::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::default())),
+            #[allow(unreachable_patterns)]
+            other => missing(&format!("{other:?}").to_lowercase()),
+        }
+    }
+}
+
+impl std::str::FromStr for Backend {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "flex" => Ok(Backend::Flex),
+            "ndarray" => Ok(Backend::Ndarray),
+            "wgpu" => Ok(Backend::Wgpu),
+            _ => Err(format!("unknown backend `{s}`: expected flex, ndarray or wgpu")),
+        }
+    }
+}
+
+/// The policy network. Field names follow the paper's concepts.
+#[derive(Module, Debug)]
+pub struct Policy {
+    embedding: InitialEmbedding,
+    depot_cross: DepotCrossAttention,
+    layers: Vec<ClusterAwareEncoderLayer>,
+    /// The intra-cluster decoder (the only one in single-decoder variants).
+    intra: PointerDecoder,
+    inter: Option<PointerDecoder>,
+    gate: Option<Gate>,
+    #[module(skip)]
+    config: PolicyConfig,
+}
+
+/// The encoder's output for a batch of instances of one size, with every
+/// per-instance precomputation the decoder reuses at each step.
+#[derive(Clone, Debug)]
+pub struct Encoded {
+    pub batch: usize,
+    pub n_pairs: usize,
+    /// [B, N, d] node embeddings.
+    pub nodes: Tensor<3>,
+    intra: PointerCache,
+    inter: Option<PointerCache>,
+    gate: Option<GateCache>,
+}
+
+/// Decoding contexts: Q per instance, row-major [B, Q]. For each, the current
+/// node (`last`), the node by which the route entered the current cluster
+/// (`first`; the depot before the first customer) and the infeasible nodes
+/// ([B, Q, N], true = not allowed).
+#[derive(Clone, Debug, Default)]
+pub struct Queries {
+    pub per_instance: usize,
+    pub first: Vec<usize>,
+    pub last: Vec<usize>,
+    pub infeasible: Vec<bool>,
+}
+
+/// The policy's output for a batch of queries.
+pub struct PolicyOutput {
+    /// [B, Q, N] log pi(node | context); about MASKED for infeasible nodes.
+    pub log_probs: Tensor<3>,
+    /// [B, Q, 1] p_stay, for the dual-decoder variants.
+    pub p_stay: Option<Tensor<3>>,
+}
+
+impl Policy {
+    pub fn new(config: &PolicyConfig, device: &Device) -> Self {
+        let cfg = config;
+        let dual = cfg.variant.dual_decoder();
+        Policy {
+            embedding: InitialEmbedding::new(cfg, device),
+            depot_cross: DepotCrossAttention::new(cfg, device),
+            layers: (0..cfg.n_layers)
+                .map(|_| ClusterAwareEncoderLayer::new(cfg, device))
+                .collect(),
+            intra: PointerDecoder::new(cfg.d_model, cfg.n_heads, cfg.logit_clip, device),
+            inter: dual.then(|| PointerDecoder::new(cfg.d_model, cfg.n_heads, cfg.logit_clip, device)),
+            gate: dual.then(|| Gate::new(cfg.d_model, device)),
+            config: cfg.clone(),
+        }
+    }
+
+    pub fn config(&self) -> &PolicyConfig {
+        &self.config
+    }
+
+    pub fn device(&self) -> Device {
+        self.intra.devices()[0].clone()
+    }
+
+    /// Encodes instances of one size, each under symmetry `syms[i]` (0 = none).
+    pub fn encode(&self, instances: &[&Instance], syms: &[usize]) -> Encoded {
+        let device = self.device();
+        let f = features::features(instances, syms, self.config.input_features);
+        let (b, n) = (f.batch, f.n_pairs);
+        let fd = self.config.input_features.depot_dim();
+        let fnode = self.config.input_features.node_dim();
+        let depot = Tensor::<3>::from_data(TensorData::new(f.depot, [b, 1, fd]), &device);
+        let customers = Tensor::<3>::from_data(TensorData::new(f.nodes, [b, 2 * n, fnode]), &device);
+        let (depot, customers) = self.embedding.forward(depot, customers);
+        let depot = self.depot_cross.forward(depot, customers.clone());
+        let masks = EncoderMasks::new(n, &device);
+        let mut h = Tensor::cat(vec![depot, customers], 1);
+        for layer in &self.layers {
+            h = layer.forward(h, &masks);
+        }
+        let clusters = cluster_means(&h, n, &device);
+        Encoded {
+            batch: b,
+            n_pairs: n,
+            intra: self.intra.precompute(&h, &h),
+            inter: self.inter.as_ref().map(|d| d.precompute(&h, &clusters)),
+            gate: self.gate.as_ref().map(|g| g.precompute(&h, &clusters)),
+            nodes: h,
+        }
+    }
+
+    /// The policy pi(. | context) for every query (paper Section 4.3).
+    pub fn log_probs(&self, enc: &Encoded, q: &Queries) -> PolicyOutput {
+        let device = self.device();
+        let (b, qn, n, m) = (enc.batch, q.per_instance, enc.n_pairs, 2 * enc.n_pairs + 1);
+        assert_eq!(q.last.len(), b * qn, "queries are [B, Q]");
+        let rows = |node_of: &dyn Fn(usize) -> usize, stride: usize| {
+            let v: Vec<i64> = (0..b * qn).map(|k| ((k / qn) * stride + node_of(k)) as i64).collect();
+            Tensor::<1, Int>::from_data(TensorData::new(v, [b * qn]), &device)
+        };
+        let mask_vals: Vec<f32> = q.infeasible.iter().map(|&x| if x { MASKED } else { 0.0 }).collect();
+        let mask = Tensor::<3>::from_data(TensorData::new(mask_vals, [b, qn, m]), &device);
+        let first_rows = rows(&|k| q.first[k], m);
+        let last_rows = rows(&|k| q.last[k], m);
+        let lp_intra = self
+            .intra
+            .log_probs(&enc.intra, first_rows, last_rows.clone(), mask.clone());
+        let (Some(inter), Some(gate), Some(inter_cache), Some(gate_cache)) =
+            (&self.inter, &self.gate, &enc.inter, &enc.gate)
+        else {
+            return PolicyOutput {
+                log_probs: lp_intra,
+                p_stay: None,
+            };
+        };
+        let cluster = |k: usize| role_of(q.last[k], n) as usize;
+        // The other customer cluster: pickups when at the depot, else the opposite one.
+        let other = |k: usize| if cluster(k) == 0 { 1 } else { 3 - cluster(k) };
+        let lp_inter = inter.log_probs(inter_cache, last_rows.clone(), rows(&cluster, 3), mask);
+        let z = gate.logit(gate_cache, b, qn, last_rows, rows(&cluster, 3), rows(&other, 3));
+        // log p_stay and log (1 - p_stay) straight from the logit: finite even
+        // where the sigmoid rounds to 0 or 1.
+        let log_stay = softplus(z.clone().neg(), 1.0).neg();
+        let log_switch = softplus(z.clone(), 1.0).neg();
+        let log_probs = match self.config.mixture {
+            Mixture::Restricted => {
+                // Disjoint selectors over the nodes: the depot keeps P_intra;
+                // customers of the current cluster take p_stay P_intra; those of
+                // the other cluster take (1 - p_stay) P_inter. Every feasible
+                // customer is in exactly one of the two clusters, so the
+                // restriction never empties the feasible set and the code's
+                // fallback for an all-zero row cannot trigger in log space.
+                let stay: Vec<f32> = (0..b * qn * m)
+                    .map(|k| {
+                        let (query, node) = (k / m, k % m);
+                        (node != 0 && role_of(node, n) as usize == cluster(query)) as u8 as f32
+                    })
+                    .collect();
+                let stay = Tensor::<3>::from_data(TensorData::new(stay, [b, qn, m]), &device);
+                let depot_col: Vec<f32> = (0..m).map(|j| (j == 0) as u8 as f32).collect();
+                let depot_col = Tensor::<3>::from_data(TensorData::new(depot_col, [1, 1, m]), &device);
+                let switch = stay.clone().neg().add_scalar(1.0) - depot_col.clone();
+                let combined =
+                    stay * (lp_intra.clone() + log_stay) + switch * (lp_inter + log_switch) + depot_col * lp_intra;
+                log_softmax(combined, 2)
+            }
+            Mixture::Plain => log_add_exp(lp_intra + log_stay, lp_inter + log_switch),
+        };
+        PolicyOutput {
+            log_probs,
+            p_stay: Some(burn::tensor::activation::sigmoid(z)),
+        }
+    }
+}
+
+/// log(exp(a) + exp(b)), stably: max(a, b) + log(1 + exp(-|a - b|)).
+fn log_add_exp(a: Tensor<3>, b: Tensor<3>) -> Tensor<3> {
+    let diff = (a.clone() - b.clone()).abs();
+    let max = (a + b + diff.clone()).div_scalar(2.0);
+    max + softplus(diff.neg(), 1.0)
+}
+
+/// [B, 3, d]: the mean embedding of each cluster (depot, pickups, deliveries).
+fn cluster_means(h: &Tensor<3>, n: usize, device: &Device) -> Tensor<3> {
+    let [b, m, _] = h.dims();
+    let mut w = vec![0f32; 3 * m];
+    w[0] = 1.0;
+    for j in 1..=n {
+        w[m + j] = 1.0 / n as f32;
+        w[2 * m + n + j] = 1.0 / n as f32;
+    }
+    let w = Tensor::<3>::from_data(TensorData::new(w, [1, 3, m]), device);
+    w.repeat_dim(0, b).matmul(h.clone())
+}

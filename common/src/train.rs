@@ -1,0 +1,347 @@
+//! The learner step: POMO's shared-baseline REINFORCE on teacher-forced
+//! log-probabilities, with Adam, and checkpoints that resume exactly.
+
+use crate::instance::Instance;
+use crate::model::{Policy, PolicyConfig, PomoStart, Queries};
+use crate::rng::Pcg64;
+use crate::rollout::{RouteState, decided_steps};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig};
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Device, Int, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+/// Optimisation settings of the learner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OptimConfig {
+    /// Adam learning rate (paper: 1e-4).
+    pub lr: f64,
+    /// Clip the global gradient norm to this value (off by default).
+    pub grad_clip_norm: Option<f32>,
+    /// Weight trajectories from older weights by min(1, pi/mu) (detached).
+    pub importance_weight: bool,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        OptimConfig {
+            lr: 1e-4,
+            grad_clip_norm: None,
+            importance_weight: true,
+        }
+    }
+}
+
+/// Trajectories to learn from: `per_instance` rollouts of each instance,
+/// row-major [B, P].
+#[derive(Clone, Debug)]
+pub struct Trajectories<'a> {
+    pub instances: Vec<&'a Instance>,
+    pub per_instance: usize,
+    /// [B * P] tours (2n nodes each).
+    pub actions: Vec<Vec<usize>>,
+    /// [B * P] behaviour log-probabilities (as the actor computed them).
+    pub behaviour_log_prob: Vec<f64>,
+    /// [B * P] tour costs.
+    pub costs: Vec<f64>,
+}
+
+/// What one learner step measured.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepStats {
+    pub step: u64,
+    pub loss: f64,
+    pub mean_cost: f64,
+    /// Mean over instances of the best rollout's cost.
+    pub best_cost: f64,
+    /// Mean importance weight applied (1 when on-policy).
+    pub mean_weight: f64,
+}
+
+#[derive(Debug, Error)]
+pub enum CheckpointError {
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+    #[error("{path}: not a checkpoint of this project ({message})")]
+    Format { path: String, message: String },
+}
+
+/// The teacher-forcing contexts of every decided step of every trajectory,
+/// [B, P * T] queries (T decided steps per tour), and the chosen node of each.
+/// The decoder has no recurrent state (its queries depend only on h_first,
+/// h_last and cluster means, its masks on the action prefix), so all steps of
+/// all rollouts go through the network in one batched pass.
+pub fn teacher_forcing(
+    n_pairs: usize,
+    forced_start: bool,
+    per_instance: usize,
+    actions: &[Vec<usize>],
+) -> (Queries, Vec<usize>) {
+    let steps = decided_steps(n_pairs, forced_start);
+    let t = steps.len();
+    let mut q = Queries {
+        per_instance: per_instance * t,
+        ..Queries::default()
+    };
+    let mut chosen = Vec::with_capacity(actions.len() * t);
+    for tour in actions {
+        let mut s = RouteState::new(n_pairs);
+        for (i, &a) in tour.iter().enumerate().take(steps.end) {
+            if i >= steps.start {
+                q.first.push(s.first);
+                q.last.push(s.last);
+                s.push_mask(&mut q.infeasible);
+                chosen.push(a);
+            }
+            s.visit(a);
+        }
+    }
+    (q, chosen)
+}
+
+/// The learner: the policy on an autodiff device, Adam, the step counter and
+/// the RNG the single-process trainer draws from.
+pub struct Learner {
+    pub model: Policy,
+    optim: ModuleOptimizer,
+    pub config: OptimConfig,
+    pub step: u64,
+    pub rng: Pcg64,
+    device: Device,
+}
+
+impl Learner {
+    /// A fresh learner; `device` is the inner device (autodiff is added here).
+    /// Weights are initialised from `seed`.
+    pub fn new(policy: &PolicyConfig, config: OptimConfig, seed: u64, device: &Device) -> Self {
+        let device = device.clone().autodiff();
+        device.seed(seed);
+        Learner {
+            model: Policy::new(policy, &device),
+            optim: adam(&config).init(),
+            config,
+            step: 0,
+            rng: Pcg64::seed_entropy(&[seed, 1]),
+            device,
+        }
+    }
+
+    /// A copy of the current weights on the inner (inference) device.
+    pub fn inference_model(&self) -> Policy {
+        self.model.valid()
+    }
+
+    /// Teacher-forced log pi of each trajectory, [B, P] (autodiff graph attached).
+    pub fn trajectory_log_probs(&self, traj: &Trajectories) -> Tensor<2> {
+        let n = traj.instances[0].n_pairs();
+        let (b, p) = (traj.instances.len(), traj.per_instance);
+        let forced = self.model.config().pomo_start == PomoStart::Pickups;
+        let (queries, chosen) = teacher_forcing(n, forced, p, &traj.actions);
+        let t = queries.per_instance / p;
+        let enc = self.model.encode(&traj.instances, &vec![0; b]);
+        let out = self.model.log_probs(&enc, &queries);
+        let idx: Vec<i64> = chosen.iter().map(|&c| c as i64).collect();
+        let idx = Tensor::<3, Int>::from_data(TensorData::new(idx, [b, p * t, 1]), &self.device);
+        out.log_probs
+            .gather(2, idx)
+            .reshape([b, p, t])
+            .sum_dim(2)
+            .reshape([b, p])
+    }
+
+    /// POMO's REINFORCE loss with the shared baseline, top to bottom:
+    /// reward = -cost; advantage = reward - mean over the instance's rollouts;
+    /// w = min(1, pi/mu), detached, for trajectories from older weights;
+    /// loss = -mean(w * advantage * log pi). Returns (loss, w).
+    pub fn loss(&self, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
+        let (b, p) = (traj.instances.len(), traj.per_instance);
+        let log_pi = self.trajectory_log_probs(traj);
+        let tensor = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, p]), &self.device);
+        let cost = tensor(traj.costs.iter().map(|&c| c as f32).collect());
+        let reward = cost.neg();
+        let advantage = reward.clone() - reward.mean_dim(1);
+        let weight = if self.config.importance_weight {
+            let mu = tensor(traj.behaviour_log_prob.iter().map(|&l| l as f32).collect());
+            (log_pi.clone().detach() - mu).exp().clamp_max(1.0)
+        } else {
+            tensor(vec![1.0; b * p])
+        };
+        let loss = (weight.clone() * advantage * log_pi).mean().neg();
+        (loss, weight)
+    }
+
+    /// One learner step: the loss, its gradients, Adam.
+    pub fn train_step(&mut self, traj: &Trajectories) -> StepStats {
+        let (b, p) = (traj.instances.len(), traj.per_instance);
+        let (loss, weight) = self.loss(traj);
+        let loss_value = scalar(&loss);
+        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
+        self.model = self.optim.step(self.config.lr, self.model.clone(), grads);
+        self.step += 1;
+        let best: f64 = traj
+            .costs
+            .chunks(p)
+            .map(|c| c.iter().cloned().fold(f64::INFINITY, f64::min))
+            .sum();
+        StepStats {
+            step: self.step,
+            loss: loss_value,
+            mean_cost: traj.costs.iter().sum::<f64>() / (b * p) as f64,
+            best_cost: best / b as f64,
+            mean_weight: scalar(&weight.mean()),
+        }
+    }
+
+    /// Writes model, optimiser, step and RNG state into `dir` (created if
+    /// needed). Each file goes to a temporary name first, then is renamed,
+    /// so a crash never leaves a half-written checkpoint file.
+    pub fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
+        let io = |e: &dyn std::fmt::Display, p: &Path| CheckpointError::Io {
+            path: p.display().to_string(),
+            message: e.to_string(),
+        };
+        std::fs::create_dir_all(dir).map_err(|e| io(&e, dir))?;
+        let model = self.model.valid().into_record().into_bytes().map_err(|e| io(&e, dir))?;
+        let optim = self.optim.into_bytes().map_err(|e| io(&e, dir))?;
+        let state = CheckpointState {
+            step: self.step,
+            rng: self.rng.state_hex(),
+            policy: self.model.config().clone(),
+            optim: self.config.clone(),
+        };
+        let state = serde_json::to_vec_pretty(&state).expect("state serialises");
+        for (name, bytes) in [
+            ("model.bpk", &model[..]),
+            ("optim.bpk", &optim[..]),
+            ("state.json", &state[..]),
+        ] {
+            let path = dir.join(name);
+            let tmp = dir.join(format!(".{name}.tmp"));
+            std::fs::write(&tmp, bytes).map_err(|e| io(&e, &tmp))?;
+            std::fs::rename(&tmp, &path).map_err(|e| io(&e, &path))?;
+        }
+        Ok(())
+    }
+
+    /// Restores a learner written by [`Learner::save`], on `device`.
+    pub fn load(dir: &Path, device: &Device) -> Result<Self, CheckpointError> {
+        let state = read_state(dir)?;
+        let mut learner = Learner::new(&state.policy, state.optim.clone(), 0, device);
+        let model = load_policy_record(dir, &state.policy, &learner.device)?;
+        learner.model = model;
+        let optim_path = dir.join("optim.bpk");
+        let bytes = std::fs::read(&optim_path).map_err(|e| CheckpointError::Io {
+            path: optim_path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        learner.optim = adam(&state.optim)
+            .init()
+            .from_bytes(Bytes::from_bytes_vec(bytes))
+            .map_err(|e| format_err(&optim_path, e))?;
+        learner.step = state.step;
+        learner.rng =
+            Pcg64::from_state_hex(&state.rng).ok_or_else(|| format_err(&dir.join("state.json"), "bad rng state"))?;
+        Ok(learner)
+    }
+}
+
+/// Loads only the policy of a checkpoint directory, for inference on `device`.
+pub fn load_policy(dir: &Path, device: &Device) -> Result<Policy, CheckpointError> {
+    let state = read_state(dir)?;
+    load_policy_record(dir, &state.policy, device)
+}
+
+fn load_policy_record(dir: &Path, cfg: &PolicyConfig, device: &Device) -> Result<Policy, CheckpointError> {
+    let path = dir.join("model.bpk");
+    let bytes = std::fs::read(&path).map_err(|e| CheckpointError::Io {
+        path: path.display().to_string(),
+        message: format!("{e} (is {} a checkpoint directory?)", dir.display()),
+    })?;
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| format_err(&path, e))?;
+    Ok(Policy::new(cfg, device).load_record(record))
+}
+
+#[derive(Serialize, Deserialize)]
+struct CheckpointState {
+    step: u64,
+    rng: String,
+    policy: PolicyConfig,
+    optim: OptimConfig,
+}
+
+fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
+    let path = dir.join("state.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| CheckpointError::Io {
+        path: path.display().to_string(),
+        message: format!("{e} (is {} a checkpoint directory?)", dir.display()),
+    })?;
+    serde_json::from_str(&text).map_err(|e| format_err(&path, e))
+}
+
+fn format_err(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
+    CheckpointError::Format {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+fn adam(cfg: &OptimConfig) -> AdamConfig {
+    // epsilon 1e-8 as PyTorch's Adam, which the authors trained with.
+    AdamConfig::new()
+        .with_epsilon(1e-8)
+        .with_grad_clipping(cfg.grad_clip_norm.map(GradientClippingConfig::Norm))
+}
+
+fn scalar<const D: usize>(t: &Tensor<D>) -> f64 {
+    let v: Vec<f32> = t.clone().into_data().try_into_vec::<f32>().expect("f32");
+    v[0] as f64
+}
+
+/// Trains in one process, rollouts and learner steps in turn: the reference
+/// the actor-learner system must match step for step (synchronous mode), and
+/// the loop tests and benchmarks use. Step k trains on `batch_size` fresh
+/// instances of `class` drawn from the stream `(seed, k)`, with POMO sampling
+/// rollouts (one per pickup start) from the current weights.
+pub fn train_single_process(
+    learner: &mut Learner,
+    class: crate::ProblemClass,
+    batch_size: usize,
+    steps: u64,
+    seed: u64,
+    mut on_step: impl FnMut(&StepStats),
+) {
+    let n = class.n_pairs;
+    for _ in 0..steps {
+        let gen_rng = Pcg64::seed_entropy(&[seed, learner.step, 2]);
+        let instances: Vec<Instance> = crate::Generator::with_rng(class, gen_rng, format!("train-{}", learner.step))
+            .take(batch_size)
+            .collect();
+        let refs: Vec<&Instance> = instances.iter().collect();
+        let policy = learner.inference_model();
+        let batch = crate::rollout::rollout(
+            &policy,
+            &refs,
+            &vec![0; refs.len()],
+            crate::rollout::Decode::Sample(n),
+            &mut learner.rng,
+        );
+        let traj = Trajectories::from_rollouts(refs, &batch);
+        let stats = learner.train_step(&traj);
+        on_step(&stats);
+    }
+}
+
+impl<'a> Trajectories<'a> {
+    pub fn from_rollouts(instances: Vec<&'a Instance>, batch: &crate::rollout::RolloutBatch) -> Self {
+        Trajectories {
+            instances,
+            per_instance: batch.per_instance,
+            actions: batch.rollouts.iter().map(|r| r.actions.clone()).collect(),
+            behaviour_log_prob: batch.rollouts.iter().map(|r| r.log_prob).collect(),
+            costs: batch.rollouts.iter().map(|r| r.cost).collect(),
+        }
+    }
+}

@@ -1,0 +1,279 @@
+//! The CAADRL policy: feasibility by construction, teacher forcing equals the
+//! rollouts' own log-probabilities, gradients reach every parameter,
+//! checkpoints round-trip, and a short training run learns.
+
+mod support;
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor};
+use common::model::{Backend, Mixture, PolicyConfig, PomoStart, Variant};
+use common::rng::Pcg64;
+use common::rollout::{Decode, rollout};
+use common::train::{Learner, OptimConfig, Trajectories, load_policy};
+use common::{Distribution, Generator, Instance, ProblemClass, check_tour, tour_cost};
+
+const VARIANTS: [Variant; 5] = [
+    Variant::Caadrl,
+    Variant::NoEncoder,
+    Variant::NoDecoder,
+    Variant::Pomo,
+    Variant::Heter,
+];
+
+fn device() -> Device {
+    Backend::Flex.device().unwrap()
+}
+
+/// A small network: the structure of the default, fewer channels.
+fn small(variant: Variant, mixture: Mixture, start: PomoStart) -> PolicyConfig {
+    PolicyConfig {
+        d_model: 16,
+        n_layers: 2,
+        n_heads: 4,
+        d_ff: 32,
+        variant,
+        mixture,
+        pomo_start: start,
+        ..PolicyConfig::default()
+    }
+}
+
+fn instances(n: usize, dist: Distribution, seed: u64, count: usize) -> Vec<Instance> {
+    Generator::new(ProblemClass::new(n, dist), seed).take(count).collect()
+}
+
+#[test]
+fn every_tour_is_feasible_for_random_weights_and_sizes_1_to_40() {
+    let mut rng = Pcg64::seed(5);
+    let mut tours = 0;
+    for n in 1..=40 {
+        let variant = VARIANTS[n % VARIANTS.len()];
+        let mixture = if n % 2 == 0 {
+            Mixture::Restricted
+        } else {
+            Mixture::Plain
+        };
+        let start = if n % 3 == 0 {
+            PomoStart::Depot
+        } else {
+            PomoStart::Pickups
+        };
+        let cfg = small(variant, mixture, start);
+        let dev = device();
+        dev.seed(n as u64);
+        let policy = common::model::Policy::new(&cfg, &dev);
+        let dist = if n % 2 == 0 {
+            Distribution::Cluster
+        } else {
+            Distribution::Uniform
+        };
+        let insts = instances(n, dist, 100 + n as u64, 4);
+        let refs: Vec<&Instance> = insts.iter().collect();
+        for how in [Decode::Greedy, Decode::Sample(8)] {
+            let batch = rollout(&policy, &refs, &[0, 1, 5, 7], how, &mut rng);
+            for (k, r) in batch.rollouts.iter().enumerate() {
+                let inst = refs[k / batch.per_instance];
+                check_tour(inst, &r.actions).unwrap_or_else(|e| panic!("n={n} {variant:?} {how}: {e}"));
+                assert!((tour_cost(inst, &r.actions) - r.cost).abs() < 1e-12);
+                assert!(r.log_prob.is_finite() && r.log_prob <= 1e-6, "log-prob {}", r.log_prob);
+                tours += 1;
+            }
+        }
+    }
+    assert!(tours > 4000, "{tours} tours");
+}
+
+#[test]
+fn teacher_forced_log_probs_equal_the_rollouts() {
+    let insts = instances(7, Distribution::Cluster, 3, 3);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    for variant in VARIANTS {
+        for mixture in [Mixture::Restricted, Mixture::Plain] {
+            for start in [PomoStart::Pickups, PomoStart::Depot] {
+                let cfg = small(variant, mixture, start);
+                let learner = Learner::new(&cfg, OptimConfig::default(), 11, &device());
+                let mut rng = Pcg64::seed(1);
+                let batch = rollout(&learner.inference_model(), &refs, &[0; 3], Decode::Sample(7), &mut rng);
+                let traj = Trajectories::from_rollouts(refs.clone(), &batch);
+                let tf: Vec<f32> = learner
+                    .trajectory_log_probs(&traj)
+                    .into_data()
+                    .try_into_vec::<f32>()
+                    .unwrap();
+                for (r, t) in batch.rollouts.iter().zip(&tf) {
+                    assert!(
+                        (r.log_prob - *t as f64).abs() < 1e-4,
+                        "{variant:?} {mixture:?} {start:?}: rollout {} teacher-forced {t}",
+                        r.log_prob
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// Checks each float parameter's gradient: present, finite, not all zero.
+struct GradCheck<'a> {
+    grads: &'a GradientsParams,
+    checked: usize,
+    failures: Vec<String>,
+}
+
+impl ModuleVisitor for GradCheck<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.checked += 1;
+        let shape = param.val().dims();
+        match self.grads.get::<D>(param.id) {
+            None => self.failures.push(format!("{shape:?}: no gradient")),
+            Some(g) => {
+                let v: Vec<f32> = g.into_data().try_into_vec::<f32>().unwrap();
+                if v.iter().any(|x| !x.is_finite()) {
+                    self.failures.push(format!("{shape:?}: non-finite gradient"));
+                } else if v.iter().all(|&x| x == 0.0) {
+                    self.failures.push(format!("{shape:?}: zero gradient"));
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn gradients_are_finite_and_nonzero_for_every_parameter() {
+    let insts = instances(6, Distribution::Uniform, 9, 4);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    for variant in VARIANTS {
+        let learner = Learner::new(
+            &small(variant, Mixture::Restricted, PomoStart::Pickups),
+            OptimConfig::default(),
+            2,
+            &device(),
+        );
+        let batch = rollout(
+            &learner.inference_model(),
+            &refs,
+            &[0; 4],
+            Decode::Sample(6),
+            &mut Pcg64::seed(4),
+        );
+        let (loss, _) = learner.loss(&Trajectories::from_rollouts(refs.clone(), &batch));
+        let grads = GradientsParams::from_grads(loss.backward(), &learner.model);
+        let mut check = GradCheck {
+            grads: &grads,
+            checked: 0,
+            failures: Vec::new(),
+        };
+        learner.model.visit(&mut check);
+        assert!(check.checked > 20, "{variant:?}: only {} parameters", check.checked);
+        assert!(check.failures.is_empty(), "{variant:?}: {:?}", check.failures);
+    }
+}
+
+#[test]
+fn checkpoint_round_trip_gives_identical_outputs_and_state() {
+    let insts = instances(5, Distribution::Cluster, 8, 4);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let mut learner = Learner::new(&cfg, OptimConfig::default(), 3, &device());
+    // Two steps so the optimiser has moments to save.
+    common::train::train_single_process(
+        &mut learner,
+        ProblemClass::new(5, Distribution::Cluster),
+        8,
+        2,
+        1,
+        |_| {},
+    );
+    let dir = tempfile::tempdir().unwrap();
+    learner.save(dir.path()).unwrap();
+    let restored = Learner::load(dir.path(), &device()).unwrap();
+    assert_eq!(restored.step, 2);
+    assert_eq!(restored.rng.state_hex(), learner.rng.state_hex());
+    let a = rollout(
+        &learner.inference_model(),
+        &refs,
+        &[0; 4],
+        Decode::Greedy,
+        &mut Pcg64::seed(0),
+    );
+    let b = rollout(
+        &restored.inference_model(),
+        &refs,
+        &[0; 4],
+        Decode::Greedy,
+        &mut Pcg64::seed(0),
+    );
+    let c = rollout(
+        &load_policy(dir.path(), &device()).unwrap(),
+        &refs,
+        &[0; 4],
+        Decode::Greedy,
+        &mut Pcg64::seed(0),
+    );
+    assert_eq!(a.rollouts, b.rollouts);
+    assert_eq!(a.rollouts, c.rollouts);
+    // The optimiser state came back too: one more step from each is identical.
+    let mut l1 = learner;
+    let mut l2 = restored;
+    let mut s1 = Vec::new();
+    let mut s2 = Vec::new();
+    let class = ProblemClass::new(5, Distribution::Cluster);
+    common::train::train_single_process(&mut l1, class, 8, 1, 1, |s| s1.push(s.loss));
+    common::train::train_single_process(&mut l2, class, 8, 1, 1, |s| s2.push(s.loss));
+    assert_eq!(s1, s2);
+    let e = Learner::load(&dir.path().join("missing"), &device())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("is ") && e.contains("a checkpoint directory"), "{e}");
+}
+
+fn mean_greedy_cost(policy: &common::model::Policy, insts: &[Instance]) -> f64 {
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let batch = rollout(policy, &refs, &vec![0; refs.len()], Decode::Greedy, &mut Pcg64::seed(0));
+    let p = batch.per_instance;
+    batch
+        .rollouts
+        .chunks(p)
+        .map(|c| c.iter().map(|r| r.cost).fold(f64::INFINITY, f64::min))
+        .sum::<f64>()
+        / refs.len() as f64
+}
+
+#[test]
+fn short_training_on_pdp10_cluster_lowers_the_greedy_cost() {
+    let val = common::data::read_instances(&support::data_dir().join("pdp10-cluster-v.jsonl"))
+        .unwrap()
+        .strict()
+        .unwrap();
+    // A reduced network and a larger learning rate keep this test to seconds.
+    let cfg = PolicyConfig {
+        d_model: 64,
+        n_layers: 2,
+        n_heads: 4,
+        d_ff: 128,
+        ..PolicyConfig::default()
+    };
+    let optim = OptimConfig {
+        lr: 1e-3,
+        ..OptimConfig::default()
+    };
+    let mut learner = Learner::new(&cfg, optim, 7, &device());
+    let before = mean_greedy_cost(&learner.inference_model(), &val);
+    common::train::train_single_process(
+        &mut learner,
+        ProblemClass::new(5, Distribution::Cluster),
+        64,
+        60,
+        42,
+        |_| {},
+    );
+    let after = mean_greedy_cost(&learner.inference_model(), &val);
+    let optimum = 2.2510; // shared/data/README.md: mean exact optimum of this file
+    eprintln!("greedy mean cost: untrained {before:.4}, trained {after:.4}, optimum {optimum}");
+    assert!(after < before - 0.05, "untrained {before:.4}, trained {after:.4}");
+    assert!(
+        after - optimum < 0.5 * (before - optimum),
+        "gap not halved: untrained {before:.4}, trained {after:.4}"
+    );
+}

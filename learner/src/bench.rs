@@ -1,0 +1,122 @@
+//! `learner bench`: one speed measurement with the default model, printed as
+//! the same JSON line as `shared/reference/pomo_reference.py`, so the two run
+//! side by side:
+//!
+//! * `train`: sampling rollouts (one per pickup) on the inference backend, then
+//!   the teacher-forced learner step (forward with autodiff, backward, Adam);
+//! * `rollout`: the sampling decode alone;
+//! * `greedy`: multi-start greedy decode.
+//!
+//! Instances are uniform, as the reference's. The figure is the median over
+//! repeated runs after one warm-up.
+
+use anyhow::{Result, bail};
+use common::model::{Backend, PolicyConfig};
+use common::rng::Pcg64;
+use common::rollout::{Decode, rollout};
+use common::train::{Learner, OptimConfig, Trajectories};
+use common::{Generator, Instance, ProblemClass};
+use std::time::Instant;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum What {
+    Train,
+    Rollout,
+    Greedy,
+}
+
+pub struct BenchOptions {
+    /// pdpM (customers M = 2n); a distribution suffix is ignored.
+    pub problem: String,
+    pub what: What,
+    pub batch: usize,
+    pub seconds: f64,
+    pub layers: usize,
+}
+
+#[derive(Debug, serde::Serialize)]
+pub struct BenchResult {
+    pub what: &'static str,
+    pub problem: String,
+    pub batch: usize,
+    pub layers: usize,
+    pub runs: usize,
+    pub instances_per_s: f64,
+    pub seconds_per_instance: f64,
+    pub peak_rss_mb: f64,
+    pub threads: usize,
+}
+
+pub fn run(o: &BenchOptions) -> Result<BenchResult> {
+    // Instances are uniform like the reference's; a distribution given is ignored.
+    let base = o.problem.split('-').next().unwrap_or_default();
+    let class: ProblemClass = format!("{base}-uniform")
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("--problem: {e}"))?;
+    let (m, n) = (class.customers(), class.n_pairs);
+    if o.batch == 0 {
+        bail!("--batch must be at least 1");
+    }
+    let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
+    let cfg = PolicyConfig {
+        n_layers: o.layers,
+        ..PolicyConfig::default()
+    };
+    let mut learner = Learner::new(&cfg, OptimConfig::default(), 0, &device);
+    let mut generator = Generator::new(class, 0);
+    let mut rng = Pcg64::seed(0);
+    let mut once = |learner: &mut Learner| {
+        let insts: Vec<Instance> = (&mut generator).take(o.batch).collect();
+        let refs: Vec<&Instance> = insts.iter().collect();
+        let zeros = vec![0; refs.len()];
+        match o.what {
+            What::Train => {
+                let batch = rollout(&learner.inference_model(), &refs, &zeros, Decode::Sample(n), &mut rng);
+                learner.train_step(&Trajectories::from_rollouts(refs.clone(), &batch));
+            }
+            What::Rollout => {
+                rollout(&learner.inference_model(), &refs, &zeros, Decode::Sample(n), &mut rng);
+            }
+            What::Greedy => {
+                rollout(&learner.inference_model(), &refs, &zeros, Decode::Greedy, &mut rng);
+            }
+        }
+    };
+    once(&mut learner); // warm-up
+    let mut times = Vec::new();
+    let end = Instant::now() + std::time::Duration::from_secs_f64(o.seconds);
+    while Instant::now() < end || times.len() < 3 {
+        let t = Instant::now();
+        once(&mut learner);
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    let med = times[times.len() / 2];
+    Ok(BenchResult {
+        what: match o.what {
+            What::Train => "train",
+            What::Rollout => "rollout",
+            What::Greedy => "greedy",
+        },
+        problem: format!("pdp{m}"),
+        batch: o.batch,
+        layers: o.layers,
+        runs: times.len(),
+        instances_per_s: o.batch as f64 / med,
+        seconds_per_instance: med / o.batch as f64,
+        peak_rss_mb: peak_rss_mb(),
+        threads: rayon::current_num_threads(),
+    })
+}
+
+/// Peak resident memory of this process (VmHWM), in MiB.
+pub fn peak_rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
+}

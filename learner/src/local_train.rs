@@ -1,0 +1,89 @@
+//! `learner train`: the single-process trainer behind a command, with
+//! checkpoints, resume, a progress bar and a final validation.
+
+use anyhow::{Context, Result, bail};
+use common::ProblemClass;
+use common::data::read_instances;
+use common::model::{Backend, PolicyConfig};
+use common::train::{Learner, OptimConfig, train_single_process};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::time::Instant;
+
+pub struct LocalTrain {
+    pub problem: ProblemClass,
+    pub steps: u64,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub model: Option<String>,
+    pub seed: u64,
+    pub out: PathBuf,
+    pub resume: bool,
+    pub checkpoint_every: u64,
+    pub validate: Option<PathBuf>,
+}
+
+pub fn run(t: &LocalTrain) -> Result<()> {
+    if t.batch_size == 0 {
+        bail!("--batch-size must be at least 1");
+    }
+    let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
+    let mut learner = if t.resume {
+        let l = Learner::load(&t.out, &device).with_context(|| "--resume")?;
+        eprintln!("resumed {} at step {}", t.out.display(), l.step);
+        l
+    } else {
+        let cfg: PolicyConfig = match &t.model {
+            Some(json) => serde_json::from_str(json).context("--model: not a policy configuration")?,
+            None => PolicyConfig::default(),
+        };
+        cfg.validate().map_err(anyhow::Error::msg).context("--model")?;
+        let optim = OptimConfig {
+            lr: t.lr,
+            ..OptimConfig::default()
+        };
+        Learner::new(&cfg, optim, t.seed, &device)
+    };
+    let bar = ProgressBar::new(t.steps);
+    bar.set_style(
+        ProgressStyle::with_template("[{elapsed_precise}] {bar:30} {pos}/{len} steps {msg}").expect("template"),
+    );
+    let start = Instant::now();
+    let mut done = 0u64;
+    while done < t.steps {
+        let chunk = t.checkpoint_every.max(1).min(t.steps - done);
+        train_single_process(&mut learner, t.problem, t.batch_size, chunk, t.seed, |s| {
+            bar.inc(1);
+            bar.set_message(format!(
+                "step {} loss {:+.4} cost {:.4} best {:.4}",
+                s.step, s.loss, s.mean_cost, s.best_cost
+            ));
+        });
+        done += chunk;
+        learner.save(&t.out)?;
+    }
+    bar.finish();
+    let secs = start.elapsed().as_secs_f64();
+    eprintln!(
+        "trained {} steps in {secs:.1} s ({:.1} instances/s); checkpoint at {} (step {})",
+        t.steps,
+        (t.steps as f64 * t.batch_size as f64) / secs,
+        t.out.display(),
+        learner.step
+    );
+    if let Some(v) = &t.validate {
+        let insts = read_instances(v)?.strict()?;
+        let m = crate::eval::ModelOptions {
+            checkpoint: t.out.clone(),
+            decode: common::rollout::Decode::Greedy,
+            augment: false,
+            seed: 0,
+            chunk: 50,
+            backend: Backend::Flex,
+        };
+        let recs = crate::eval::solve_with_model(&insts, &m, &ProgressBar::hidden())?;
+        let mean = recs.iter().map(|r| r.cost).sum::<f64>() / recs.len() as f64;
+        eprintln!("validation {}: greedy mean cost {mean:.4}", v.display());
+    }
+    Ok(())
+}
