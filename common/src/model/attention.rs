@@ -7,9 +7,8 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor};
 
-/// Additive score for forbidden pairs. With logits clipped to [-C, C] and
-/// attention scores of order 10, `exp(-1e9)` is exactly 0 in f32, so this is
-/// -inf for every purpose while keeping gradients finite.
+/// The log-probability reported for infeasible nodes: -inf for every purpose
+/// (exp of it is exactly 0 in f32) while keeping arithmetic finite.
 pub const MASKED: f32 = -1e9;
 
 /// The query, key and value projections of one attention branch (no biases,
@@ -60,12 +59,48 @@ pub fn merge_heads(x: Tensor<4>) -> Tensor<3> {
     x.swap_dims(1, 2).reshape([b, s, h * dk])
 }
 
-/// softmax(q k^T / sqrt(dk) + bias) v on [B, heads, S, dk] tensors.
-pub fn scaled_dot_product(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, bias: Option<Tensor<4>>) -> Tensor<4> {
+/// softmax(q k^T / sqrt(dk)) v over the allowed keys, on [B, heads, S, dk].
+pub fn scaled_dot_product(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, allowed: Option<Tensor<4>>) -> Tensor<4> {
     let dk = q.dims()[3] as f64;
-    let mut scores = q.matmul(k.swap_dims(2, 3)).div_scalar(dk.sqrt());
-    if let Some(bias) = bias {
-        scores = scores + bias;
-    }
-    softmax(scores, 3).matmul(v)
+    let scores = q.matmul(k.swap_dims(2, 3)).div_scalar(dk.sqrt());
+    let weights = match allowed {
+        None => softmax(scores, 3),
+        Some(allowed) => masked_softmax(scores, allowed, 3),
+    };
+    weights.matmul(v)
+}
+
+/// Softmax over the allowed entries (`allowed`: 1 or 0, broadcastable) of
+/// `dim`; masked entries get exactly 0.
+///
+/// Why not an additive -inf/-1e9 mask and a plain softmax: on the CPU
+/// backend, every masked entry then reaches `exp` as a huge negative number,
+/// and libm's underflow path (setting errno) made that exp several times
+/// slower; here masked entries enter `exp` as 0 and are zeroed afterwards.
+pub fn masked_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
+    let (e, sum) = masked_exp(x, allowed, dim);
+    e / sum
+}
+
+/// Log-softmax over the allowed entries; masked entries get [`MASKED`].
+pub fn masked_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
+    let max = masked_max(x.clone(), allowed.clone(), dim);
+    let shifted = (x - max) * allowed.clone();
+    let sum = (shifted.clone().exp() * allowed.clone()).sum_dim(dim);
+    let forbidden = allowed.clone().neg().add_scalar(1.0);
+    (shifted - sum.log()) * allowed + forbidden.mul_scalar(MASKED)
+}
+
+/// exp(x - max) over the allowed entries (0 elsewhere) and its sum over `dim`.
+fn masked_exp<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> (Tensor<D>, Tensor<D>) {
+    let max = masked_max(x.clone(), allowed.clone(), dim);
+    let e = ((x - max) * allowed.clone()).exp() * allowed;
+    let sum = e.clone().sum_dim(dim);
+    (e, sum)
+}
+
+/// The maximum over the allowed entries (detached: it only stabilises).
+fn masked_max<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
+    let penalty = allowed.neg().add_scalar(1.0).mul_scalar(MASKED);
+    (x.detach() + penalty).max_dim(dim)
 }

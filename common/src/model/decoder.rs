@@ -1,10 +1,10 @@
 //! The Dynamic Dual-Decoder (paper Section 4.3): two pointer decoders and the
 //! gate that mixes them.
 
-use super::attention::{merge_heads, scaled_dot_product, split_heads};
+use super::attention::{masked_log_softmax, merge_heads, scaled_dot_product, split_heads};
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::{log_softmax, relu};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Int, Tensor};
 
 /// A pointer decoder: an 8-head glimpse of the node embeddings under the
@@ -74,28 +74,28 @@ impl PointerDecoder {
 
     /// Log-probabilities over the nodes for Q queries per instance.
     /// `a_rows`, `b_rows`: [B * Q] row indices into the flattened caches;
-    /// `mask`: [B, Q, N] additive (0 feasible, MASKED not).
-    /// Returns [B, Q, N].
+    /// `feasible`: [B, Q, N], 1 feasible, 0 not.
+    /// Returns [B, Q, N] (MASKED at infeasible nodes).
     pub fn log_probs(
         &self,
         cache: &PointerCache,
         a_rows: Tensor<1, Int>,
         b_rows: Tensor<1, Int>,
-        mask: Tensor<3>,
+        feasible: Tensor<3>,
     ) -> Tensor<3> {
-        let [b, q, n] = mask.dims();
+        let [b, q, n] = feasible.dims();
         let d = cache.qa.dims()[1];
         let query = (cache.qa.clone().select(0, a_rows) + cache.qb.clone().select(0, b_rows)).reshape([b, q, d]);
         let glimpse = scaled_dot_product(
             split_heads(query, self.n_heads),
             cache.k.clone(),
             cache.v.clone(),
-            Some(mask.clone().reshape([b, 1, q, n])),
+            Some(feasible.clone().reshape([b, 1, q, n])),
         );
         let g = self.combine.forward(merge_heads(glimpse));
         let u = g.matmul(cache.keys_t.clone()).div_scalar((d as f64).sqrt());
         let clipped = u.tanh().mul_scalar(self.logit_clip);
-        log_softmax(clipped + mask, 2)
+        masked_log_softmax(clipped, feasible, 2)
     }
 }
 

@@ -1,7 +1,7 @@
 //! The encoder: initial embedding, depot cross-attention, then L
 //! cluster-aware layers (paper Section 4.2).
 
-use super::attention::{MASKED, QkvProjection};
+use super::attention::QkvProjection;
 use super::config::{Norm, PolicyConfig, Variant};
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
@@ -119,11 +119,11 @@ impl DepotCrossAttention {
 /// the index convention fixes, so they are built once per size.
 #[derive(Clone, Debug)]
 pub struct EncoderMasks {
-    /// [1, 1, N, N]: 0 within the same cluster (role), MASKED across.
+    /// [1, 1, N, N]: 1 within the same cluster (role), 0 across.
     pub cluster: Tensor<4>,
     /// Heter-AM's four many-key relations (pickup -> pickups, pickup ->
-    /// deliveries, delivery -> deliveries, delivery -> pickups): additive bias
-    /// [1, 1, N, N] and the rows they apply to [1, N, 1] (1.0 for its query nodes).
+    /// deliveries, delivery -> deliveries, delivery -> pickups): the allowed
+    /// keys [1, 1, N, N] and the rows they apply to [1, N, 1] (1.0 for its query nodes).
     pub heter: Vec<(Tensor<4>, Tensor<3>)>,
     /// [N] each node's partner (the depot its own), for Heter-AM's pair relation.
     pub partner: Tensor<1, Int>,
@@ -139,7 +139,7 @@ impl EncoderMasks {
         let role = |i: usize| crate::instance::role_of(i, n) as u8;
         let bias = |allowed: &dyn Fn(usize, usize) -> bool| {
             let v: Vec<f32> = (0..m * m)
-                .map(|k| if allowed(k / m, k % m) { 0.0 } else { MASKED })
+                .map(|k| allowed(k / m, k % m) as u8 as f32)
                 .collect();
             Tensor::<4>::from_data(TensorData::new(v, [1, 1, m, m]), device)
         };

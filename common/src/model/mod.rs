@@ -16,9 +16,9 @@ pub mod features;
 pub use config::{InputFeatures, Mixture, Norm, PolicyConfig, PomoStart, Variant};
 
 use crate::instance::{Instance, role_of};
-use attention::MASKED;
+use attention::masked_log_softmax;
 use burn::module::Module;
-use burn::tensor::activation::{log_softmax, softplus};
+use burn::tensor::activation::softplus;
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use decoder::{Gate, GateCache, PointerCache, PointerDecoder};
 use encoder::{ClusterAwareEncoderLayer, DepotCrossAttention, EncoderMasks, InitialEmbedding};
@@ -179,13 +179,13 @@ impl Policy {
             let v: Vec<i64> = (0..b * qn).map(|k| ((k / qn) * stride + node_of(k)) as i64).collect();
             Tensor::<1, Int>::from_data(TensorData::new(v, [b * qn]), &device)
         };
-        let mask_vals: Vec<f32> = q.infeasible.iter().map(|&x| if x { MASKED } else { 0.0 }).collect();
-        let mask = Tensor::<3>::from_data(TensorData::new(mask_vals, [b, qn, m]), &device);
+        let feasible: Vec<f32> = q.infeasible.iter().map(|&x| (!x) as u8 as f32).collect();
+        let feasible = Tensor::<3>::from_data(TensorData::new(feasible, [b, qn, m]), &device);
         let first_rows = rows(&|k| q.first[k], m);
         let last_rows = rows(&|k| q.last[k], m);
         let lp_intra = self
             .intra
-            .log_probs(&enc.intra, first_rows, last_rows.clone(), mask.clone());
+            .log_probs(&enc.intra, first_rows, last_rows.clone(), feasible.clone());
         let (Some(inter), Some(gate), Some(inter_cache), Some(gate_cache)) =
             (&self.inter, &self.gate, &enc.inter, &enc.gate)
         else {
@@ -197,7 +197,7 @@ impl Policy {
         let cluster = |k: usize| role_of(q.last[k], n) as usize;
         // The other customer cluster: pickups when at the depot, else the opposite one.
         let other = |k: usize| if cluster(k) == 0 { 1 } else { 3 - cluster(k) };
-        let lp_inter = inter.log_probs(inter_cache, last_rows.clone(), rows(&cluster, 3), mask);
+        let lp_inter = inter.log_probs(inter_cache, last_rows.clone(), rows(&cluster, 3), feasible.clone());
         let z = gate.logit(gate_cache, b, qn, last_rows, rows(&cluster, 3), rows(&other, 3));
         // log p_stay and log (1 - p_stay) straight from the logit: finite even
         // where the sigmoid rounds to 0 or 1.
@@ -223,7 +223,7 @@ impl Policy {
                 let switch = stay.clone().neg().add_scalar(1.0) - depot_col.clone();
                 let combined =
                     stay * (lp_intra.clone() + log_stay) + switch * (lp_inter + log_switch) + depot_col * lp_intra;
-                log_softmax(combined, 2)
+                masked_log_softmax(combined, feasible, 2)
             }
             Mixture::Plain => log_add_exp(lp_intra + log_stay, lp_inter + log_switch),
         };
