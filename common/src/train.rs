@@ -6,7 +6,9 @@ use crate::model::{Policy, PolicyConfig, PomoStart, Queries};
 use crate::rng::Pcg64;
 use crate::rollout::{RouteState, decided_steps};
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig};
+use burn::optim::{
+    AdamConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig,
+};
 use burn::store::ModuleRecord;
 use burn::tensor::{Bytes, Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
@@ -23,6 +25,11 @@ pub struct OptimConfig {
     pub grad_clip_norm: Option<f32>,
     /// Weight trajectories from older weights by min(1, pi/mu) (detached).
     pub importance_weight: bool,
+    /// The teacher-forced pass runs on chunks of instances whose
+    /// queries x nodes (P x T x N per instance) stay under this many elements,
+    /// gradients accumulated: it bounds the learner's memory (about 320 bytes
+    /// per element were measured with the default model).
+    pub chunk_elements: usize,
 }
 
 impl Default for OptimConfig {
@@ -31,6 +38,7 @@ impl Default for OptimConfig {
             lr: 1e-4,
             grad_clip_norm: None,
             importance_weight: true,
+            chunk_elements: 8_000_000,
         }
     }
 }
@@ -118,9 +126,8 @@ impl Learner {
     /// Weights are initialised from `seed`.
     pub fn new(policy: &PolicyConfig, config: OptimConfig, seed: u64, device: &Device) -> Self {
         let device = device.clone().autodiff();
-        device.seed(seed);
         Learner {
-            model: Policy::new(policy, &device),
+            model: Policy::init(policy, &device, seed),
             optim: adam(&config).init(),
             config,
             step: 0,
@@ -173,13 +180,27 @@ impl Learner {
         (loss, weight)
     }
 
-    /// One learner step: the loss, its gradients, Adam.
+    /// One learner step: the loss, its gradients (accumulated over chunks of
+    /// instances, each chunk's mean loss weighted by its share of the batch,
+    /// so the sum is the batch's loss), Adam.
     pub fn train_step(&mut self, traj: &Trajectories) -> StepStats {
         let (b, p) = (traj.instances.len(), traj.per_instance);
-        let (loss, weight) = self.loss(traj);
-        let loss_value = scalar(&loss);
-        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
-        self.model = self.optim.step(self.config.lr, self.model.clone(), grads);
+        let n = traj.instances[0].n_pairs();
+        let per_instance = p * (2 * n) * (2 * n + 1);
+        let chunk = (self.config.chunk_elements / per_instance.max(1)).clamp(1, b);
+        let mut accumulator = GradientsAccumulator::<Policy>::new();
+        let (mut loss_value, mut weight_sum) = (0.0, 0.0);
+        for start in (0..b).step_by(chunk) {
+            let part = traj.slice(start..(start + chunk).min(b));
+            let share = part.instances.len() as f64 / b as f64;
+            let (loss, weight) = self.loss(&part);
+            let loss = loss.mul_scalar(share);
+            loss_value += scalar(&loss);
+            weight_sum += scalar(&weight.sum());
+            let grads = GradientsParams::from_grads(loss.backward(), &self.model);
+            accumulator.accumulate(&self.model, grads);
+        }
+        self.model = self.optim.step(self.config.lr, self.model.clone(), accumulator.grads());
         self.step += 1;
         let best: f64 = traj
             .costs
@@ -191,8 +212,13 @@ impl Learner {
             loss: loss_value,
             mean_cost: traj.costs.iter().sum::<f64>() / (b * p) as f64,
             best_cost: best / b as f64,
-            mean_weight: scalar(&weight.mean()),
+            mean_weight: weight_sum / (b * p) as f64,
         }
+    }
+
+    /// The policy's weights as bytes (burnpack), as broadcast to actors.
+    pub fn weights(&self) -> Result<Vec<u8>, CheckpointError> {
+        policy_to_bytes(&self.model.valid())
     }
 
     /// Writes model, optimiser, step and RNG state into `dir` (created if
@@ -204,7 +230,7 @@ impl Learner {
             message: e.to_string(),
         };
         std::fs::create_dir_all(dir).map_err(|e| io(&e, dir))?;
-        let model = self.model.valid().into_record().into_bytes().map_err(|e| io(&e, dir))?;
+        let model = self.weights()?;
         let optim = self.optim.into_bytes().map_err(|e| io(&e, dir))?;
         let state = CheckpointState {
             step: self.step,
@@ -248,6 +274,23 @@ impl Learner {
     }
 }
 
+/// A policy's weights as bytes (burnpack format).
+pub fn policy_to_bytes(policy: &Policy) -> Result<Vec<u8>, CheckpointError> {
+    let bytes = policy
+        .clone()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| format_err(Path::new("<weights>"), e))?;
+    Ok(bytes.to_vec())
+}
+
+/// A policy of configuration `cfg` on `device`, with weights from [`policy_to_bytes`].
+pub fn policy_from_bytes(cfg: &PolicyConfig, bytes: Vec<u8>, device: &Device) -> Result<Policy, CheckpointError> {
+    let record =
+        ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| format_err(Path::new("<weights>"), e))?;
+    Ok(Policy::new(cfg, device).load_record(record))
+}
+
 /// Loads only the policy of a checkpoint directory, for inference on `device`.
 pub fn load_policy(dir: &Path, device: &Device) -> Result<Policy, CheckpointError> {
     let state = read_state(dir)?;
@@ -260,8 +303,7 @@ fn load_policy_record(dir: &Path, cfg: &PolicyConfig, device: &Device) -> Result
         path: path.display().to_string(),
         message: format!("{e} (is {} a checkpoint directory?)", dir.display()),
     })?;
-    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| format_err(&path, e))?;
-    Ok(Policy::new(cfg, device).load_record(record))
+    policy_from_bytes(cfg, bytes, device).map_err(|e| format_err(&path, e))
 }
 
 #[derive(Serialize, Deserialize)]
@@ -335,6 +377,19 @@ pub fn train_single_process(
 }
 
 impl<'a> Trajectories<'a> {
+    /// The trajectories of instances `range`.
+    pub fn slice(&self, range: std::ops::Range<usize>) -> Trajectories<'a> {
+        let p = self.per_instance;
+        let rows = range.start * p..range.end * p;
+        Trajectories {
+            instances: self.instances[range].to_vec(),
+            per_instance: p,
+            actions: self.actions[rows.clone()].to_vec(),
+            behaviour_log_prob: self.behaviour_log_prob[rows.clone()].to_vec(),
+            costs: self.costs[rows].to_vec(),
+        }
+    }
+
     pub fn from_rollouts(instances: Vec<&'a Instance>, batch: &crate::rollout::RolloutBatch) -> Self {
         Trajectories {
             instances,

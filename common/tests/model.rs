@@ -60,9 +60,7 @@ fn every_tour_is_feasible_for_random_weights_and_sizes_1_to_40() {
             PomoStart::Pickups
         };
         let cfg = small(variant, mixture, start);
-        let dev = device();
-        dev.seed(n as u64);
-        let policy = common::model::Policy::new(&cfg, &dev);
+        let policy = common::model::Policy::init(&cfg, &device(), n as u64);
         let dist = if n % 2 == 0 {
             Distribution::Cluster
         } else {
@@ -276,4 +274,50 @@ fn short_training_on_pdp10_cluster_lowers_the_greedy_cost() {
         after - optimum < 0.5 * (before - optimum),
         "gap not halved: untrained {before:.4}, trained {after:.4}"
     );
+}
+
+#[test]
+fn chunked_teacher_forcing_gives_the_same_step_and_weights_travel_as_bytes() {
+    let insts = instances(6, Distribution::Cluster, 21, 5);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let whole = OptimConfig::default();
+    let chunked = OptimConfig {
+        chunk_elements: 1, // one instance per chunk
+        ..OptimConfig::default()
+    };
+    let mut a = Learner::new(&cfg, whole, 5, &device());
+    let mut b = Learner::new(&cfg, chunked, 5, &device());
+    let batch = rollout(
+        &a.inference_model(),
+        &refs,
+        &[0; 5],
+        Decode::Sample(6),
+        &mut Pcg64::seed(2),
+    );
+    let traj = Trajectories::from_rollouts(refs.clone(), &batch);
+    let (sa, sb) = (a.train_step(&traj), b.train_step(&traj));
+    assert!((sa.loss - sb.loss).abs() < 1e-5, "{} vs {}", sa.loss, sb.loss);
+    let la: Vec<f32> = a.trajectory_log_probs(&traj).into_data().try_into_vec::<f32>().unwrap();
+    let lb: Vec<f32> = b.trajectory_log_probs(&traj).into_data().try_into_vec::<f32>().unwrap();
+    for (x, y) in la.iter().zip(&lb) {
+        assert!((x - y).abs() < 1e-4, "after the step: {x} vs {y}");
+    }
+    // Weights to bytes and back, as broadcast to actors.
+    let bytes = a.weights().unwrap();
+    let copy = common::train::policy_from_bytes(&cfg, bytes, &device()).unwrap();
+    let r1 = rollout(
+        &a.inference_model(),
+        &refs,
+        &[0; 5],
+        Decode::Greedy,
+        &mut Pcg64::seed(0),
+    );
+    let r2 = rollout(&copy, &refs, &[0; 5], Decode::Greedy, &mut Pcg64::seed(0));
+    assert_eq!(r1.rollouts, r2.rollouts);
+    assert!(common::train::policy_from_bytes(&cfg, vec![1, 2, 3], &device()).is_err());
+    // Fresh weights depend on the seed alone.
+    let w = |seed| common::train::policy_to_bytes(&common::model::Policy::init(&cfg, &device(), seed)).unwrap();
+    assert_eq!(w(9), w(9));
+    assert_ne!(w(9), w(10));
 }

@@ -146,3 +146,99 @@ fn generate_writes_what_eval_reads() {
     assert!(!o.status.success());
     assert!(text(&o).contains("even number"), "{}", text(&o));
 }
+
+#[test]
+fn train_then_eval_with_the_model_solver() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("ckpt");
+    let small = r#"{"d_model": 16, "n_layers": 1, "n_heads": 2, "d_ff": 32}"#;
+    let o = learner(&[
+        "train",
+        "--problem",
+        "pdp10-cluster",
+        "--steps",
+        "3",
+        "--batch-size",
+        "8",
+        "--model",
+        small,
+        "--out",
+        p(&ckpt),
+        "--checkpoint-every",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(ckpt.join("state.json").exists() && ckpt.join("model.bpk").exists());
+    let o = learner(&[
+        "train",
+        "--problem",
+        "pdp10-cluster",
+        "--steps",
+        "1",
+        "--batch-size",
+        "8",
+        "--out",
+        p(&ckpt),
+        "--resume",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("resumed") && text(&o).contains("(step 4)"),
+        "{}",
+        text(&o)
+    );
+    let data = data_dir().join("pdp10-cluster-v.jsonl");
+    let insts = common::data::read_instances(&data).unwrap().items;
+    for decode in [
+        ["--decode", "greedy", "--augment", "1"],
+        ["--decode", "sample:16", "--augment", "8"],
+    ] {
+        let out = dir.path().join("m.jsonl");
+        let mut args = vec![
+            "eval",
+            "--data",
+            p(&data),
+            "--solver",
+            "model",
+            "--checkpoint",
+            p(&ckpt),
+            "--out",
+            p(&out),
+        ];
+        args.extend(decode);
+        let o = learner(&args);
+        assert!(o.status.success(), "{}", text(&o));
+        assert!(text(&o).contains("over 100 instances with a reference"), "{}", text(&o));
+        let lines = common::data::read_solutions(&out).unwrap().strict().unwrap();
+        for (i, l) in insts.iter().zip(&lines) {
+            assert!((common::tour::checked_cost(i, &l.tour).unwrap() - l.cost).abs() < 1e-9);
+        }
+    }
+    let o = learner(&["eval", "--data", p(&data), "--solver", "model"]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("--checkpoint"), "{}", text(&o));
+    let o = learner(&[
+        "eval",
+        "--data",
+        p(&data),
+        "--solver",
+        "model",
+        "--checkpoint",
+        p(dir.path()),
+        "--decode",
+        "beam",
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("sample:K"), "{}", text(&o));
+    let o = learner(&[
+        "eval",
+        "--data",
+        p(&data),
+        "--solver",
+        "model",
+        "--checkpoint",
+        p(dir.path()),
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("a checkpoint directory"), "{}", text(&o));
+}

@@ -138,9 +138,7 @@ impl EncoderMasks {
         let m = 2 * n + 1;
         let role = |i: usize| crate::instance::role_of(i, n) as u8;
         let bias = |allowed: &dyn Fn(usize, usize) -> bool| {
-            let v: Vec<f32> = (0..m * m)
-                .map(|k| allowed(k / m, k % m) as u8 as f32)
-                .collect();
+            let v: Vec<f32> = (0..m * m).map(|k| allowed(k / m, k % m) as u8 as f32).collect();
             Tensor::<4>::from_data(TensorData::new(v, [1, 1, m, m]), device)
         };
         let rows = |sel: &dyn Fn(usize) -> bool| {

@@ -118,7 +118,33 @@ pub struct PolicyOutput {
     pub p_stay: Option<Tensor<3>>,
 }
 
+/// Serialises weight initialisation: burn's CPU backends draw initial weights
+/// from one process-wide RNG, lazily, so two policies built at the same time
+/// (parallel tests, actor workers) would interleave their draws.
+static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Touches every parameter, which makes burn initialise it now.
+struct Materialize;
+
+impl burn::module::ModuleVisitor for Materialize {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        let _ = param.val();
+    }
+}
+
 impl Policy {
+    /// A policy with fresh weights drawn from `seed`: the same seed gives the
+    /// same weights, whatever else the process is doing.
+    pub fn init(config: &PolicyConfig, device: &Device, seed: u64) -> Self {
+        let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+        device.seed(seed);
+        let policy = Policy::new(config, device);
+        policy.visit(&mut Materialize);
+        policy
+    }
+
+    /// The module structure, parameters not yet drawn: for loading weights
+    /// into ([`crate::train::policy_from_bytes`]); use [`Policy::init`] for fresh ones.
     pub fn new(config: &PolicyConfig, device: &Device) -> Self {
         let cfg = config;
         let dual = cfg.variant.dual_decoder();
