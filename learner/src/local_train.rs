@@ -7,6 +7,7 @@ use common::data::read_instances;
 use common::model::{Backend, PolicyConfig};
 use common::train::{Learner, OptimConfig, train_single_process};
 use indicatif::{ProgressBar, ProgressStyle};
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -44,7 +45,9 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         };
         Learner::new(&cfg, optim, t.seed, &device)
     };
-    let bar = ProgressBar::new(t.steps);
+    // On a terminal a live bar; otherwise (logs, CI) one line per checkpoint.
+    let tty = std::io::stderr().is_terminal();
+    let bar = if tty { ProgressBar::new(t.steps) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("[{elapsed_precise}] {bar:30} {pos}/{len} steps {msg}").expect("template"),
     );
