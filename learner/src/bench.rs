@@ -25,12 +25,21 @@ pub enum What {
     Greedy,
 }
 
+#[derive(Clone, Debug, clap::Args)]
 pub struct BenchOptions {
-    /// pdpM (customers M = 2n); a distribution suffix is ignored.
+    /// pdpM, M = number of customer nodes (2n); instances are uniform.
+    #[arg(long, default_value = "pdp20")]
     pub problem: String,
+    #[arg(long, value_enum, default_value_t = What::Train)]
     pub what: What,
+    /// Instances per measured run.
+    #[arg(long, default_value_t = 64)]
     pub batch: usize,
+    /// Measure for about this long after a warm-up run.
+    #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
+    /// Encoder layers (the default model has 6).
+    #[arg(long, default_value_t = 6)]
     pub layers: usize,
 }
 

@@ -11,16 +11,37 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
+#[derive(Clone, Debug, clap::Args)]
 pub struct LocalTrain {
+    /// Class and distribution, e.g. pdp20-cluster.
+    #[arg(long, value_name = "CLASS")]
     pub problem: ProblemClass,
+    /// Learner steps to run in this invocation.
+    #[arg(long, default_value_t = 100)]
     pub steps: u64,
+    /// Instances per step (paper: 512), each with n POMO rollouts.
+    #[arg(long, default_value_t = 64)]
     pub batch_size: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-4)]
     pub lr: f64,
+    /// Policy configuration as JSON (fields of PolicyConfig; missing ones take the paper's defaults).
+    #[arg(long, value_name = "JSON")]
     pub model: Option<String>,
+    /// Seed of the weights and of the training instances.
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Checkpoint directory.
+    #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
+    /// Continue from the checkpoint in --out.
+    #[arg(long)]
     pub resume: bool,
+    /// Steps between checkpoints.
+    #[arg(long, default_value_t = 50)]
     pub checkpoint_every: u64,
+    /// Validation set evaluated (multi-start greedy) at the end.
+    #[arg(long, value_name = "FILE")]
     pub validate: Option<PathBuf>,
 }
 
@@ -47,7 +68,11 @@ pub fn run(t: &LocalTrain) -> Result<()> {
     };
     // On a terminal a live bar; otherwise (logs, CI) one line per checkpoint.
     let tty = std::io::stderr().is_terminal();
-    let bar = if tty { ProgressBar::new(t.steps) } else { ProgressBar::hidden() };
+    let bar = if tty {
+        ProgressBar::new(t.steps)
+    } else {
+        ProgressBar::hidden()
+    };
     bar.set_style(
         ProgressStyle::with_template("[{elapsed_precise}] {bar:30} {pos}/{len} steps {msg}").expect("template"),
     );

@@ -79,58 +79,13 @@ enum Command {
     ///
     /// The same fields as shared/reference/pomo_reference.py prints for the
     /// same arguments, so the two can be run side by side.
-    Bench {
-        /// pdpM, M = number of customer nodes (2n).
-        #[arg(long, default_value = "pdp20")]
-        problem: String,
-        #[arg(long, value_enum, default_value_t = learner::bench::What::Train)]
-        what: learner::bench::What,
-        /// Instances per measured run.
-        #[arg(long, default_value_t = 64)]
-        batch: usize,
-        /// Measure for about this long after a warm-up run.
-        #[arg(long, default_value_t = 20.0)]
-        seconds: f64,
-        /// Encoder layers (the default model has 6).
-        #[arg(long, default_value_t = 6)]
-        layers: usize,
-    },
+    Bench(learner::bench::BenchOptions),
     /// Train a policy in one process (rollouts and learner steps in turn).
     ///
     /// The reference loop of the actor-learner system; handy for small runs.
     /// Writes a checkpoint to --out every --checkpoint-every steps and at the
     /// end; --resume continues from the checkpoint in --out.
-    Train {
-        /// Class and distribution, e.g. pdp20-cluster.
-        #[arg(long, value_name = "CLASS")]
-        problem: ProblemClass,
-        /// Learner steps to run in this invocation.
-        #[arg(long, default_value_t = 100)]
-        steps: u64,
-        /// Instances per step (paper: 512), each with n POMO rollouts.
-        #[arg(long, default_value_t = 64)]
-        batch_size: usize,
-        /// Adam learning rate.
-        #[arg(long, default_value_t = 1e-4)]
-        lr: f64,
-        /// Policy configuration as JSON (fields of PolicyConfig; missing ones take the paper's defaults).
-        #[arg(long, value_name = "JSON")]
-        model: Option<String>,
-        /// Seed of the weights and of the training instances.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Checkpoint directory.
-        #[arg(long, value_name = "DIR")]
-        out: PathBuf,
-        /// Continue from the checkpoint in --out.
-        #[arg(long)]
-        resume: bool,
-        #[arg(long, default_value_t = 50)]
-        checkpoint_every: u64,
-        /// Validation set evaluated (multi-start greedy) at the end.
-        #[arg(long, value_name = "FILE")]
-        validate: Option<PathBuf>,
-    },
+    Train(learner::local_train::LocalTrain),
     /// Write instances drawn by the seeded generators of shared/data/README.md.
     ///
     /// The stream is NumPy's default_rng(seed), so the public files are
@@ -202,45 +157,11 @@ fn main() -> Result<()> {
             prefix,
             out,
         } => learner::generate::run(problem, seed, count, prefix.as_deref(), &out)?,
-        Command::Bench {
-            problem,
-            what,
-            batch,
-            seconds,
-            layers,
-        } => {
-            let r = learner::bench::run(&learner::bench::BenchOptions {
-                problem,
-                what,
-                batch,
-                seconds,
-                layers,
-            })?;
+        Command::Bench(o) => {
+            let r = learner::bench::run(&o)?;
             println!("{}", serde_json::to_string(&r)?);
         }
-        Command::Train {
-            problem,
-            steps,
-            batch_size,
-            lr,
-            model,
-            seed,
-            out,
-            resume,
-            checkpoint_every,
-            validate,
-        } => learner::local_train::run(&learner::local_train::LocalTrain {
-            problem,
-            steps,
-            batch_size,
-            lr,
-            model,
-            seed,
-            out,
-            resume,
-            checkpoint_every,
-            validate,
-        })?,
+        Command::Train(t) => learner::local_train::run(&t)?,
     }
     Ok(())
 }

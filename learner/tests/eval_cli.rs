@@ -214,31 +214,14 @@ fn train_then_eval_with_the_model_solver() {
             assert!((common::tour::checked_cost(i, &l.tour).unwrap() - l.cost).abs() < 1e-9);
         }
     }
-    let o = learner(&["eval", "--data", p(&data), "--solver", "model"]);
-    assert!(!o.status.success());
-    assert!(text(&o).contains("--checkpoint"), "{}", text(&o));
-    let o = learner(&[
-        "eval",
-        "--data",
-        p(&data),
-        "--solver",
-        "model",
-        "--checkpoint",
-        p(dir.path()),
-        "--decode",
-        "beam",
-    ]);
-    assert!(!o.status.success());
-    assert!(text(&o).contains("sample:K"), "{}", text(&o));
-    let o = learner(&[
-        "eval",
-        "--data",
-        p(&data),
-        "--solver",
-        "model",
-        "--checkpoint",
-        p(dir.path()),
-    ]);
-    assert!(!o.status.success());
-    assert!(text(&o).contains("a checkpoint directory"), "{}", text(&o));
+    let fails_with = |extra: &[&str], needle: &str| {
+        let mut args = vec!["eval", "--data", p(&data), "--solver", "model"];
+        args.extend(extra);
+        let o = learner(&args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        assert!(text(&o).contains(needle), "{args:?}: {}", text(&o));
+    };
+    fails_with(&[], "--checkpoint");
+    fails_with(&["--checkpoint", p(dir.path()), "--decode", "beam"], "sample:K");
+    fails_with(&["--checkpoint", p(dir.path())], "a checkpoint directory");
 }
