@@ -148,6 +148,10 @@ impl Learner {
         let forced = self.model.config().pomo_start == PomoStart::Pickups;
         let (queries, chosen) = teacher_forcing(n, forced, p, &traj.actions);
         let t = queries.per_instance / p;
+        if t == 0 {
+            // One pair with a forced start: nothing was decided, log pi = 0.
+            return Tensor::zeros([b, p], &self.device);
+        }
         let enc = self.model.encode(&traj.instances, &vec![0; b]);
         let out = self.model.log_probs(&enc, &queries);
         let idx: Vec<i64> = chosen.iter().map(|&c| c as i64).collect();
@@ -190,7 +194,11 @@ impl Learner {
         let chunk = (self.config.chunk_elements / per_instance.max(1)).clamp(1, b);
         let mut accumulator = GradientsAccumulator::<Policy>::new();
         let (mut loss_value, mut weight_sum) = (0.0, 0.0);
-        for start in (0..b).step_by(chunk) {
+        let forced = self.model.config().pomo_start == PomoStart::Pickups;
+        // A class whose every step is forced (one pair, pickup start) has
+        // nothing to learn: the step is counted and the weights kept.
+        let decides = !decided_steps(n, forced).is_empty();
+        for start in (0..b).step_by(chunk).filter(|_| decides) {
             let part = traj.slice(start..(start + chunk).min(b));
             let share = part.instances.len() as f64 / b as f64;
             let (loss, weight) = self.loss(&part);
@@ -200,7 +208,11 @@ impl Learner {
             let grads = GradientsParams::from_grads(loss.backward(), &self.model);
             accumulator.accumulate(&self.model, grads);
         }
-        self.model = self.optim.step(self.config.lr, self.model.clone(), accumulator.grads());
+        if decides {
+            self.model = self.optim.step(self.config.lr, self.model.clone(), accumulator.grads());
+        } else {
+            weight_sum = (b * p) as f64;
+        }
         self.step += 1;
         let best: f64 = traj
             .costs

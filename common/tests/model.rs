@@ -321,3 +321,22 @@ fn chunked_teacher_forcing_gives_the_same_step_and_weights_travel_as_bytes() {
     assert_eq!(w(9), w(9));
     assert_ne!(w(9), w(10));
 }
+
+#[test]
+fn a_single_pair_class_trains_without_decisions() {
+    for start in [PomoStart::Pickups, PomoStart::Depot] {
+        let cfg = small(Variant::Caadrl, Mixture::Restricted, start);
+        let mut learner = Learner::new(&cfg, OptimConfig::default(), 1, &device());
+        let mut losses = Vec::new();
+        common::train::train_single_process(
+            &mut learner,
+            ProblemClass::new(1, Distribution::Uniform),
+            4,
+            2,
+            0,
+            |s| losses.push(s.loss),
+        );
+        assert_eq!(learner.step, 2);
+        assert!(losses.iter().all(|l| l.is_finite()), "{start:?}: {losses:?}");
+    }
+}

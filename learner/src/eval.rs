@@ -5,7 +5,7 @@ use anyhow::{Context, Result, bail};
 use common::data::{DataError, Dataset, Reference, SolutionRecord, read_any, read_references, write_jsonl};
 use common::model::Backend;
 use common::rng::Pcg64;
-use common::rollout::{Decode, rollout};
+use common::rollout::{Decode, rollout, rollouts_per_instance};
 use common::solver::{ExactSolver, HeuristicSolver, Solution, nearest_neighbour};
 use common::train::load_policy;
 use common::{Instance, check_tour, tour_cost};
@@ -36,8 +36,9 @@ pub struct ModelOptions {
     /// Also decode the eight symmetric copies of each instance, keep the best.
     pub augment: bool,
     pub seed: u64,
-    /// Instances encoded and decoded together.
-    pub chunk: usize,
+    /// Instances encoded and decoded together; `None` sizes batches so that
+    /// copies x rollouts x nodes stays near two million decoding entries.
+    pub chunk: Option<usize>,
     pub backend: Backend,
 }
 
@@ -275,8 +276,10 @@ pub fn solve_with_model(instances: &[Instance], m: &ModelOptions, bar: &Progress
     for (i, inst) in instances.iter().enumerate() {
         by_size.entry(inst.n_pairs()).or_default().push(i);
     }
-    for idxs in by_size.values() {
-        for chunk in idxs.chunks(m.chunk.max(1)) {
+    for (&n, idxs) in &by_size {
+        let per_step = copies * rollouts_per_instance(n, m.decode) * (2 * n + 1);
+        let size = m.chunk.unwrap_or_else(|| (2_000_000 / per_step).clamp(1, 64)).max(1);
+        for chunk in idxs.chunks(size) {
             let t = Instant::now();
             let refs: Vec<&Instance> = chunk
                 .iter()

@@ -106,7 +106,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
             decode: common::rollout::Decode::Greedy,
             augment: false,
             seed: 0,
-            chunk: 50,
+            chunk: None,
             backend: Backend::Flex,
         };
         let recs = crate::eval::solve_with_model(&insts, &m, &ProgressBar::hidden())?;

@@ -68,9 +68,10 @@ enum Command {
         /// Model solver: seed of the sampling RNG.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Model solver: instances decoded together in one batch.
-        #[arg(long, default_value_t = 32)]
-        chunk: usize,
+        /// Model solver: instances decoded together in one batch (default: sized
+        /// to the decoding, about two million rollout-node entries per step).
+        #[arg(long)]
+        chunk: Option<usize>,
         /// Model solver: burn backend (flex, or ndarray / wgpu when built with those features).
         #[arg(long, default_value = "flex")]
         backend: Backend,

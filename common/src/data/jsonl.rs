@@ -342,6 +342,24 @@ mod tests {
     }
 
     #[test]
+    fn references_round_trip_and_bad_tours_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.ref.jsonl");
+        let refs = vec![Reference {
+            name: "a".into(),
+            cost: 1.5,
+            tour: vec![1, 2],
+            optimal: Some(true),
+            method: Some("dp".into()),
+        }];
+        write_jsonl(&p, &refs).unwrap();
+        assert_eq!(read_references(&p).unwrap().strict().unwrap(), refs);
+        std::fs::write(&p, r#"{"name": "a", "cost": 1.5, "tour": [1, -2]}"#).unwrap();
+        let e = read_references(&p).unwrap().skipped[0].to_string();
+        assert!(e.contains("field `tour[1]`: expected a node index"), "{e}");
+    }
+
+    #[test]
     fn round_trip_through_file() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("i.jsonl");
