@@ -316,10 +316,14 @@ fn chunked_teacher_forcing_gives_the_same_step_and_weights_travel_as_bytes() {
     let r2 = rollout(&copy, &refs, &[0; 5], Decode::Greedy, &mut Pcg64::seed(0));
     assert_eq!(r1.rollouts, r2.rollouts);
     assert!(common::train::policy_from_bytes(&cfg, vec![1, 2, 3], &device()).is_err());
-    // Fresh weights depend on the seed alone.
-    let w = |seed| common::train::policy_to_bytes(&common::model::Policy::init(&cfg, &device(), seed)).unwrap();
-    assert_eq!(w(9), w(9));
-    assert_ne!(w(9), w(10));
+    // Fresh weights depend on the seed alone (compared by their outputs: the
+    // serialised record also holds per-parameter ids, which are not weights).
+    let out = |seed| {
+        let policy = common::model::Policy::init(&cfg, &device(), seed);
+        rollout(&policy, &refs, &[0; 5], Decode::Greedy, &mut Pcg64::seed(0)).rollouts
+    };
+    assert_eq!(out(9), out(9));
+    assert_ne!(out(9), out(10));
 }
 
 #[test]
