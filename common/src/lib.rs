@@ -18,6 +18,7 @@ pub mod rollout;
 pub mod solver;
 pub mod tour;
 pub mod train;
+pub mod wire;
 
 pub use generator::{Distribution, Generator, ProblemClass};
 pub use instance::{Instance, InstanceError, Role};
