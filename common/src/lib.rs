@@ -8,6 +8,7 @@
 //! pickup `i`. A *tour* lists the `2n` customer nodes in visiting order; the
 //! route is `depot -> tour[0] -> ... -> tour[2n-1] -> depot`.
 
+pub mod actor;
 pub mod actor_batch;
 pub mod data;
 pub mod generator;

@@ -3,7 +3,6 @@
 
 use crate::instance::Instance;
 use crate::model::{Policy, PolicyConfig, PomoStart, Queries};
-use crate::rng::Pcg64;
 use crate::rollout::{RouteState, decided_steps};
 use burn::module::Module;
 use burn::optim::{
@@ -111,13 +110,15 @@ pub fn teacher_forcing(
 }
 
 /// The learner: the policy on an autodiff device, Adam, the step counter and
-/// the RNG the single-process trainer draws from.
+/// the run seed. Every random stream of a run derives from (seed, actor,
+/// worker, batch counter), so seed and step are the whole RNG state a
+/// checkpoint needs.
 pub struct Learner {
     pub model: Policy,
     optim: ModuleOptimizer,
     pub config: OptimConfig,
     pub step: u64,
-    pub rng: Pcg64,
+    pub seed: u64,
     device: Device,
 }
 
@@ -131,7 +132,7 @@ impl Learner {
             optim: adam(&config).init(),
             config,
             step: 0,
-            rng: Pcg64::seed_entropy(&[seed, 1]),
+            seed,
             device,
         }
     }
@@ -233,7 +234,7 @@ impl Learner {
         policy_to_bytes(&self.model.valid())
     }
 
-    /// Writes model, optimiser, step and RNG state into `dir` (created if
+    /// Writes model, optimiser, step and seed into `dir` (created if
     /// needed). Each file goes to a temporary name first, then is renamed,
     /// so a crash never leaves a half-written checkpoint file.
     pub fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
@@ -246,7 +247,7 @@ impl Learner {
         let optim = self.optim.into_bytes().map_err(|e| io(&e, dir))?;
         let state = CheckpointState {
             step: self.step,
-            rng: self.rng.state_hex(),
+            seed: self.seed,
             policy: self.model.config().clone(),
             optim: self.config.clone(),
         };
@@ -280,8 +281,7 @@ impl Learner {
             .from_bytes(Bytes::from_bytes_vec(bytes))
             .map_err(|e| format_err(&optim_path, e))?;
         learner.step = state.step;
-        learner.rng =
-            Pcg64::from_state_hex(&state.rng).ok_or_else(|| format_err(&dir.join("state.json"), "bad rng state"))?;
+        learner.seed = state.seed;
         Ok(learner)
     }
 }
@@ -321,7 +321,7 @@ fn load_policy_record(dir: &Path, cfg: &PolicyConfig, device: &Device) -> Result
 #[derive(Serialize, Deserialize)]
 struct CheckpointState {
     step: u64,
-    rng: String,
+    seed: u64,
     policy: PolicyConfig,
     optim: OptimConfig,
 }
@@ -355,40 +355,43 @@ fn scalar<const D: usize>(t: &Tensor<D>) -> f64 {
 }
 
 /// Trains in one process, rollouts and learner steps in turn: the reference
-/// the actor-learner system must match step for step (synchronous mode), and
-/// the loop tests and benchmarks use. Step k trains on `batch_size` fresh
-/// instances of `class` drawn from the stream `(seed, k)`, with POMO sampling
-/// rollouts (one per pickup start) from the current weights.
+/// the actor-learner system must match step for step (synchronous mode, one
+/// worker), and the loop tests and benchmarks use. Step k trains on batch k of
+/// actor 0, worker 0 ([`crate::actor::generate_batch`]): `batch_size` fresh
+/// instances of `class` with POMO sampling rollouts from the current weights.
 pub fn train_single_process(
     learner: &mut Learner,
     class: crate::ProblemClass,
     batch_size: usize,
     steps: u64,
-    seed: u64,
     mut on_step: impl FnMut(&StepStats),
 ) {
-    let n = class.n_pairs;
+    let id = crate::actor::WorkerId { actor: 0, worker: 0 };
     for _ in 0..steps {
-        let gen_rng = Pcg64::seed_entropy(&[seed, learner.step, 2]);
-        let instances: Vec<Instance> = crate::Generator::with_rng(class, gen_rng, format!("train-{}", learner.step))
-            .take(batch_size)
-            .collect();
-        let refs: Vec<&Instance> = instances.iter().collect();
         let policy = learner.inference_model();
-        let batch = crate::rollout::rollout(
-            &policy,
-            &refs,
-            &vec![0; refs.len()],
-            crate::rollout::Decode::Sample(n),
-            &mut learner.rng,
-        );
-        let traj = Trajectories::from_rollouts(refs, &batch);
-        let stats = learner.train_step(&traj);
+        let (batch, _) =
+            crate::actor::generate_batch(&policy, learner.step, class, batch_size, learner.seed, id, learner.step);
+        let stats = learner.train_step(&Trajectories::from_actor_batches(&[batch]));
         on_step(&stats);
     }
 }
 
 impl<'a> Trajectories<'a> {
+    /// The trajectories of several actor batches (as assembled by the learner).
+    pub fn from_actor_batches(batches: &'a [crate::actor_batch::ActorBatch]) -> Self {
+        let per_instance = batches.first().map_or(1, |b| b.per_instance);
+        Trajectories {
+            instances: batches.iter().flat_map(|b| b.instances.iter()).collect(),
+            per_instance,
+            actions: batches.iter().flat_map(|b| b.actions.iter().cloned()).collect(),
+            behaviour_log_prob: batches
+                .iter()
+                .flat_map(|b| b.behaviour_log_prob.iter().copied())
+                .collect(),
+            costs: batches.iter().flat_map(|b| b.costs.iter().copied()).collect(),
+        }
+    }
+
     /// The trajectories of instances `range`.
     pub fn slice(&self, range: std::ops::Range<usize>) -> Trajectories<'a> {
         let p = self.per_instance;

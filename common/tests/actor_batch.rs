@@ -120,3 +120,27 @@ fn synchronous_mode_takes_only_the_current_version() {
     let b = a.take(5).unwrap();
     assert!(b.iter().all(|x| x.weights_version == 5));
 }
+
+#[test]
+fn an_actor_workers_batch_is_reproducible_valid_and_labelled() {
+    use common::actor::{WorkerId, generate_batch};
+    use common::model::{Backend, PolicyConfig};
+    let cfg = PolicyConfig {
+        d_model: 16,
+        n_layers: 1,
+        n_heads: 2,
+        d_ff: 16,
+        ..PolicyConfig::default()
+    };
+    let policy = common::model::Policy::init(&cfg, &Backend::Flex.device().unwrap(), 1);
+    let class = ProblemClass::new(N, Distribution::Cluster);
+    let id = WorkerId { actor: 1, worker: 0 };
+    let (a, p_stay) = generate_batch(&policy, 7, class, 3, 42, id, 5);
+    let (b, _) = generate_batch(&policy, 7, class, 3, 42, id, 5);
+    let (c, _) = generate_batch(&policy, 7, class, 3, 42, WorkerId { actor: 0, worker: 0 }, 5);
+    assert_eq!(a, b);
+    assert_ne!(a.instances, c.instances, "another worker draws other instances");
+    assert_eq!((a.weights_version, a.actor_id, a.per_instance), (7, 1, N));
+    assert!(p_stay.is_some_and(|p| (0.0..=1.0).contains(&p)));
+    assert_eq!(validate(&a, N, N), Ok(()));
+}

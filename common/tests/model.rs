@@ -174,19 +174,12 @@ fn checkpoint_round_trip_gives_identical_outputs_and_state() {
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
     let mut learner = Learner::new(&cfg, OptimConfig::default(), 3, &device());
     // Two steps so the optimiser has moments to save.
-    common::train::train_single_process(
-        &mut learner,
-        ProblemClass::new(5, Distribution::Cluster),
-        8,
-        2,
-        1,
-        |_| {},
-    );
+    common::train::train_single_process(&mut learner, ProblemClass::new(5, Distribution::Cluster), 8, 2, |_| {});
     let dir = tempfile::tempdir().unwrap();
     learner.save(dir.path()).unwrap();
     let restored = Learner::load(dir.path(), &device()).unwrap();
     assert_eq!(restored.step, 2);
-    assert_eq!(restored.rng.state_hex(), learner.rng.state_hex());
+    assert_eq!(restored.seed, learner.seed);
     let a = rollout(
         &learner.inference_model(),
         &refs,
@@ -216,8 +209,8 @@ fn checkpoint_round_trip_gives_identical_outputs_and_state() {
     let mut s1 = Vec::new();
     let mut s2 = Vec::new();
     let class = ProblemClass::new(5, Distribution::Cluster);
-    common::train::train_single_process(&mut l1, class, 8, 1, 1, |s| s1.push(s.loss));
-    common::train::train_single_process(&mut l2, class, 8, 1, 1, |s| s2.push(s.loss));
+    common::train::train_single_process(&mut l1, class, 8, 1, |s| s1.push(s.loss));
+    common::train::train_single_process(&mut l2, class, 8, 1, |s| s2.push(s.loss));
     assert_eq!(s1, s2);
     let e = Learner::load(&dir.path().join("missing"), &device())
         .err()
@@ -263,7 +256,6 @@ fn short_training_on_pdp10_cluster_lowers_the_greedy_cost() {
         ProblemClass::new(5, Distribution::Cluster),
         64,
         60,
-        42,
         |_| {},
     );
     let after = mean_greedy_cost(&learner.inference_model(), &val);
@@ -332,14 +324,9 @@ fn a_single_pair_class_trains_without_decisions() {
         let cfg = small(Variant::Caadrl, Mixture::Restricted, start);
         let mut learner = Learner::new(&cfg, OptimConfig::default(), 1, &device());
         let mut losses = Vec::new();
-        common::train::train_single_process(
-            &mut learner,
-            ProblemClass::new(1, Distribution::Uniform),
-            4,
-            2,
-            0,
-            |s| losses.push(s.loss),
-        );
+        common::train::train_single_process(&mut learner, ProblemClass::new(1, Distribution::Uniform), 4, 2, |s| {
+            losses.push(s.loss)
+        });
         assert_eq!(learner.step, 2);
         assert!(losses.iter().all(|l| l.is_finite()), "{start:?}: {losses:?}");
     }

@@ -80,7 +80,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
     let mut done = 0u64;
     while done < t.steps {
         let chunk = t.checkpoint_every.max(1).min(t.steps - done);
-        train_single_process(&mut learner, t.problem, t.batch_size, chunk, t.seed, |s| {
+        train_single_process(&mut learner, t.problem, t.batch_size, chunk, |s| {
             bar.inc(1);
             bar.set_message(format!(
                 "step {} loss {:+.4} cost {:.4} best {:.4}",

@@ -1,0 +1,66 @@
+//! An actor worker's unit of work: a batch of fresh instances and their POMO
+//! sampling rollouts under the weights it holds.
+//!
+//! Every random draw comes from streams named by (run seed, actor, worker,
+//! batch counter), so a batch is reproducible anywhere, and the
+//! single-process trainer ([`crate::train::train_single_process`]) is exactly
+//! "actor 0, worker 0, counter = step": the actor-learner system in
+//! synchronous mode with one worker must match it step for step.
+
+use crate::actor_batch::ActorBatch;
+use crate::generator::{Generator, ProblemClass};
+use crate::model::Policy;
+use crate::rng::Pcg64;
+use crate::rollout::{Decode, rollout};
+
+/// Which worker of which actor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct WorkerId {
+    pub actor: u32,
+    pub worker: u32,
+}
+
+/// The stream `purpose` of batch `counter` of a worker. Ids are offset by
+/// one because NumPy's SeedSequence pads with zeros: (s, 0, 0) would be the
+/// same stream as (s).
+fn stream(seed: u64, id: WorkerId, counter: u64, purpose: u64) -> Pcg64 {
+    Pcg64::seed_entropy(&[seed, id.actor as u64 + 1, id.worker as u64 + 1, counter + 1, purpose])
+}
+
+/// Generates batch `counter` of worker `id`: `instances` fresh instances of
+/// `class` and `n` sampled POMO rollouts of each (one per pickup start),
+/// labelled with the weights `version` used. Returns the batch and the mean
+/// gate output.
+pub fn generate_batch(
+    policy: &Policy,
+    version: u64,
+    class: ProblemClass,
+    instances: usize,
+    seed: u64,
+    id: WorkerId,
+    counter: u64,
+) -> (ActorBatch, Option<f64>) {
+    let name = format!("{class}-a{}w{}b{counter}", id.actor, id.worker);
+    let insts: Vec<_> = Generator::with_rng(class, stream(seed, id, counter, 1), name)
+        .take(instances)
+        .collect();
+    let refs: Vec<_> = insts.iter().collect();
+    let batch = rollout(
+        policy,
+        &refs,
+        &vec![0; refs.len()],
+        Decode::Sample(class.n_pairs),
+        &mut stream(seed, id, counter, 2),
+    );
+    let out = ActorBatch {
+        actor_id: id.actor,
+        worker_id: id.worker,
+        weights_version: version,
+        per_instance: batch.per_instance,
+        actions: batch.rollouts.iter().map(|r| r.actions.clone()).collect(),
+        behaviour_log_prob: batch.rollouts.iter().map(|r| r.log_prob).collect(),
+        costs: batch.rollouts.iter().map(|r| r.cost).collect(),
+        instances: insts,
+    };
+    (out, batch.mean_p_stay)
+}
