@@ -80,15 +80,20 @@ pub fn run(t: &LocalTrain) -> Result<()> {
     let mut done = 0u64;
     while done < t.steps {
         let chunk = t.checkpoint_every.max(1).min(t.steps - done);
+        let mut last = String::new();
         train_single_process(&mut learner, t.problem, t.batch_size, chunk, |s| {
-            bar.inc(1);
-            bar.set_message(format!(
+            last = format!(
                 "step {} loss {:+.4} cost {:.4} best {:.4}",
                 s.step, s.loss, s.mean_cost, s.best_cost
-            ));
+            );
+            bar.inc(1);
+            bar.set_message(last.clone());
         });
         done += chunk;
         learner.save(&t.out)?;
+        if !tty {
+            eprintln!("[{:.0} s] {last}; checkpoint written", start.elapsed().as_secs_f64());
+        }
     }
     bar.finish();
     let secs = start.elapsed().as_secs_f64();
