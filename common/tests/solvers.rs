@@ -3,7 +3,6 @@
 
 mod support;
 
-use common::data::{read_instances, read_references};
 use common::solver::{ExactSolver, HeuristicSolver, local_search, nearest_neighbour};
 use common::{Distribution, Generator, Instance, ProblemClass, check_tour, tour_cost};
 
@@ -54,16 +53,7 @@ fn dp_equals_brute_force_for_small_n() {
 fn dp_reproduces_the_shared_optima() {
     let dp = ExactSolver::default();
     for class in ["pdp10-cluster", "pdp10-uniform", "pdp20-cluster", "pdp20-uniform"] {
-        let dir = support::data_dir();
-        let insts = read_instances(&dir.join(format!("{class}-v.jsonl")))
-            .unwrap()
-            .strict()
-            .unwrap();
-        let refs = read_references(&dir.join(format!("{class}-v.ref.jsonl")))
-            .unwrap()
-            .strict()
-            .unwrap();
-        assert_eq!(insts.len(), refs.len());
+        let (insts, refs) = support::shared_set(class);
         for (inst, r) in insts.iter().zip(&refs) {
             assert_eq!(inst.name, r.name);
             assert_eq!(r.optimal, Some(true));
@@ -82,15 +72,7 @@ fn dp_reproduces_the_shared_optima() {
 #[test]
 fn heuristic_is_feasible_and_never_worse_than_nearest_neighbour_on_every_shared_file() {
     for (class, _) in support::CLASSES {
-        let dir = support::data_dir();
-        let insts = read_instances(&dir.join(format!("{class}-v.jsonl")))
-            .unwrap()
-            .strict()
-            .unwrap();
-        let refs = read_references(&dir.join(format!("{class}-v.ref.jsonl")))
-            .unwrap()
-            .strict()
-            .unwrap();
+        let (insts, refs) = support::shared_set(class);
         let mut gap = 0.0;
         for (inst, r) in insts.iter().zip(&refs) {
             // Few rounds keep the test quick; the NN bound holds for any number.

@@ -28,3 +28,22 @@ pub const CLASSES: [(&str, u64); 8] = [
     ("pdp40-uniform", 720040002),
     ("pdp80-uniform", 720080002),
 ];
+
+/// A shared validation set and its references, line for line.
+pub fn shared_set(class: &str) -> (Vec<common::Instance>, Vec<common::data::Reference>) {
+    let dir = data_dir();
+    let insts = common::data::read_instances(&dir.join(format!("{class}-v.jsonl")))
+        .unwrap()
+        .strict()
+        .unwrap();
+    let refs = common::data::read_references(&dir.join(format!("{class}-v.ref.jsonl")))
+        .unwrap()
+        .strict()
+        .unwrap();
+    assert_eq!(
+        insts.len(),
+        refs.len(),
+        "{class}: instances and references differ in count"
+    );
+    (insts, refs)
+}
