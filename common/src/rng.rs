@@ -137,20 +137,6 @@ impl Pcg64 {
         rng
     }
 
-    /// The full generator state as text, for checkpoints.
-    pub fn state_hex(&self) -> String {
-        format!("{:032x}:{:032x}", self.state, self.inc)
-    }
-
-    /// Restores [`Pcg64::state_hex`]'s output.
-    pub fn from_state_hex(s: &str) -> Option<Self> {
-        let (a, b) = s.split_once(':')?;
-        Some(Pcg64 {
-            state: u128::from_str_radix(a, 16).ok()?,
-            inc: u128::from_str_radix(b, 16).ok()?,
-        })
-    }
-
     fn step(&mut self) {
         self.state = self.state.wrapping_mul(PCG_MULT).wrapping_add(self.inc);
     }

@@ -65,6 +65,19 @@ pub struct RolloutBatch {
     pub mean_p_stay: Option<f64>,
 }
 
+impl RolloutBatch {
+    /// The shortest rollout of each group of `group` consecutive rollouts:
+    /// per instance with `per_instance`, per original instance of an x8
+    /// augmented batch with `8 * per_instance`.
+    pub fn best(&self, group: usize) -> impl Iterator<Item = &Rollout> {
+        self.rollouts.chunks(group.max(1)).map(|g| {
+            g.iter()
+                .min_by(|a, b| a.cost.total_cmp(&b.cost))
+                .expect("non-empty group")
+        })
+    }
+}
+
 /// The steps whose action the policy decides, `first..2n-1`: the start is
 /// forced when it is given (POMO's pickup starts), and the last step has a
 /// single feasible node (log-probability exactly 0), so neither is decoded.

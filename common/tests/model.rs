@@ -222,13 +222,7 @@ fn checkpoint_round_trip_gives_identical_outputs_and_state() {
 fn mean_greedy_cost(policy: &common::model::Policy, insts: &[Instance]) -> f64 {
     let refs: Vec<&Instance> = insts.iter().collect();
     let batch = rollout(policy, &refs, &vec![0; refs.len()], Decode::Greedy, &mut Pcg64::seed(0));
-    let p = batch.per_instance;
-    batch
-        .rollouts
-        .chunks(p)
-        .map(|c| c.iter().map(|r| r.cost).fold(f64::INFINITY, f64::min))
-        .sum::<f64>()
-        / refs.len() as f64
+    batch.best(batch.per_instance).map(|r| r.cost).sum::<f64>() / refs.len() as f64
 }
 
 #[test]

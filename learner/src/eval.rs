@@ -289,8 +289,7 @@ pub fn solve_with_model(instances: &[Instance], m: &ModelOptions, bar: &Progress
             let batch = rollout(&policy, &refs, &syms, m.decode, &mut rng);
             let per = batch.per_instance * copies;
             let time_s = t.elapsed().as_secs_f64() / chunk.len() as f64;
-            for (&i, rolls) in chunk.iter().zip(batch.rollouts.chunks(per)) {
-                let best = rolls.iter().min_by(|a, b| a.cost.total_cmp(&b.cost)).expect("rollouts");
+            for (&i, best) in chunk.iter().zip(batch.best(per)) {
                 out[i] = Some(SolutionRecord {
                     name: instances[i].name.clone(),
                     cost: best.cost,
