@@ -2,10 +2,12 @@
 //! sampling rollouts under the weights it holds.
 //!
 //! Every random draw comes from streams named by (run seed, actor, worker,
-//! batch counter), so a batch is reproducible anywhere, and the
-//! single-process trainer ([`crate::train::train_single_process`]) is exactly
-//! "actor 0, worker 0, counter = step": the actor-learner system in
-//! synchronous mode with one worker must match it step for step.
+//! weights version, batch k under that version), so a batch is reproducible
+//! anywhere, and the single-process trainer
+//! ([`crate::train::train_single_process`]) is exactly "actor 0, worker 0,
+//! version = step, k = 0": the actor-learner system in synchronous mode with
+//! one worker must match it step for step, even though its worker goes on
+//! sampling (k = 1, 2, ..., dropped as stale) while the learner trains.
 
 use crate::actor_batch::ActorBatch;
 use crate::generator::{Generator, ProblemClass};
@@ -20,16 +22,23 @@ pub struct WorkerId {
     pub worker: u32,
 }
 
-/// The stream `purpose` of batch `counter` of a worker. Ids are offset by
-/// one because NumPy's SeedSequence pads with zeros: (s, 0, 0) would be the
-/// same stream as (s).
-fn stream(seed: u64, id: WorkerId, counter: u64, purpose: u64) -> Pcg64 {
-    Pcg64::seed_entropy(&[seed, id.actor as u64 + 1, id.worker as u64 + 1, counter + 1, purpose])
+/// The stream `purpose` of batch `k` under weights `version` of a worker.
+/// Ids are offset by one because NumPy's SeedSequence pads with zeros:
+/// (s, 0, 0) would be the same stream as (s).
+fn stream(seed: u64, id: WorkerId, version: u64, k: u64, purpose: u64) -> Pcg64 {
+    Pcg64::seed_entropy(&[
+        seed,
+        id.actor as u64 + 1,
+        id.worker as u64 + 1,
+        version + 1,
+        k + 1,
+        purpose,
+    ])
 }
 
-/// Generates batch `counter` of worker `id`: `instances` fresh instances of
-/// `class` and `n` sampled POMO rollouts of each (one per pickup start),
-/// labelled with the weights `version` used. Returns the batch and the mean
+/// Generates batch `k` of worker `id` under weights `version`: `instances`
+/// fresh instances of `class` and `n` sampled POMO rollouts of each (one per
+/// pickup start), labelled with the version. Returns the batch and the mean
 /// gate output.
 pub fn generate_batch(
     policy: &Policy,
@@ -38,10 +47,10 @@ pub fn generate_batch(
     instances: usize,
     seed: u64,
     id: WorkerId,
-    counter: u64,
+    k: u64,
 ) -> (ActorBatch, Option<f64>) {
-    let name = format!("{class}-a{}w{}b{counter}", id.actor, id.worker);
-    let insts: Vec<_> = Generator::with_rng(class, stream(seed, id, counter, 1), name)
+    let name = format!("{class}-a{}w{}v{version}k{k}", id.actor, id.worker);
+    let insts: Vec<_> = Generator::with_rng(class, stream(seed, id, version, k, 1), name)
         .take(instances)
         .collect();
     let refs: Vec<_> = insts.iter().collect();
@@ -50,7 +59,7 @@ pub fn generate_batch(
         &refs,
         &vec![0; refs.len()],
         Decode::Sample(class.n_pairs),
-        &mut stream(seed, id, counter, 2),
+        &mut stream(seed, id, version, k, 2),
     );
     let out = ActorBatch {
         actor_id: id.actor,

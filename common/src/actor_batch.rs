@@ -220,6 +220,14 @@ impl Assembler {
         Offer::Queued
     }
 
+    /// Counts a message refused before it became a batch (bad coordinates
+    /// or sizes on the wire), `trajectories` as the message claimed.
+    pub fn count_rejected(&mut self, trajectories: u64, reason: RejectReason) {
+        let idx = RejectReason::ALL.iter().position(|x| *x == reason).expect("listed");
+        self.accounting.received += trajectories;
+        self.accounting.rejected[idx] += trajectories;
+    }
+
     /// Instances waiting.
     pub fn pending_instances(&self) -> usize {
         self.pending_instances

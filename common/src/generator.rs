@@ -49,7 +49,8 @@ impl FromStr for Distribution {
 }
 
 /// An instance class such as `pdp20-cluster`: `pdpM` has M = 2n customer nodes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "String")]
 pub struct ProblemClass {
     /// Number of pickup-delivery pairs n (M / 2).
     pub n_pairs: usize,
@@ -91,6 +92,19 @@ impl FromStr for ProblemClass {
             ));
         }
         Ok(ProblemClass::new(m / 2, dist.parse()?))
+    }
+}
+
+impl TryFrom<String> for ProblemClass {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse()
+    }
+}
+
+impl From<ProblemClass> for String {
+    fn from(c: ProblemClass) -> String {
+        c.to_string()
     }
 }
 

@@ -19,6 +19,7 @@ pub mod rollout;
 pub mod solver;
 pub mod tour;
 pub mod train;
+pub mod transport;
 pub mod wire;
 
 pub use generator::{Distribution, Generator, ProblemClass};

@@ -356,9 +356,10 @@ fn scalar<const D: usize>(t: &Tensor<D>) -> f64 {
 
 /// Trains in one process, rollouts and learner steps in turn: the reference
 /// the actor-learner system must match step for step (synchronous mode, one
-/// worker), and the loop tests and benchmarks use. Step k trains on batch k of
-/// actor 0, worker 0 ([`crate::actor::generate_batch`]): `batch_size` fresh
-/// instances of `class` with POMO sampling rollouts from the current weights.
+/// worker), and the loop tests and benchmarks use. Step s trains on batch 0
+/// of actor 0, worker 0 under weights version s
+/// ([`crate::actor::generate_batch`]): `batch_size` fresh instances of
+/// `class` with POMO sampling rollouts from the current weights.
 pub fn train_single_process(
     learner: &mut Learner,
     class: crate::ProblemClass,
@@ -369,8 +370,7 @@ pub fn train_single_process(
     let id = crate::actor::WorkerId { actor: 0, worker: 0 };
     for _ in 0..steps {
         let policy = learner.inference_model();
-        let (batch, _) =
-            crate::actor::generate_batch(&policy, learner.step, class, batch_size, learner.seed, id, learner.step);
+        let (batch, _) = crate::actor::generate_batch(&policy, learner.step, class, batch_size, learner.seed, id, 0);
         let stats = learner.train_step(&Trajectories::from_actor_batches(&[batch]));
         on_step(&stats);
     }

@@ -268,6 +268,17 @@ fn solve_classical(
 pub fn solve_with_model(instances: &[Instance], m: &ModelOptions, bar: &ProgressBar) -> Result<Vec<SolutionRecord>> {
     let device = m.backend.device().map_err(anyhow::Error::msg)?;
     let policy = load_policy(&m.checkpoint, &device)?;
+    Ok(solve_with_policy(&policy, instances, m, bar))
+}
+
+/// [`solve_with_model`] with a policy in hand (the learner's validation);
+/// `m.checkpoint` and `m.backend` are not used.
+pub fn solve_with_policy(
+    policy: &common::model::Policy,
+    instances: &[Instance],
+    m: &ModelOptions,
+    bar: &ProgressBar,
+) -> Vec<SolutionRecord> {
     let mut rng = Pcg64::seed(m.seed);
     let copies = if m.augment { 8 } else { 1 };
     let mut out: Vec<Option<SolutionRecord>> = vec![None; instances.len()];
@@ -286,7 +297,7 @@ pub fn solve_with_model(instances: &[Instance], m: &ModelOptions, bar: &Progress
                 .flat_map(|&i| std::iter::repeat_n(&instances[i], copies))
                 .collect();
             let syms: Vec<usize> = (0..refs.len()).map(|k| k % copies).collect();
-            let batch = rollout(&policy, &refs, &syms, m.decode, &mut rng);
+            let batch = rollout(policy, &refs, &syms, m.decode, &mut rng);
             let per = batch.per_instance * copies;
             let time_s = t.elapsed().as_secs_f64() / chunk.len() as f64;
             for (&i, best) in chunk.iter().zip(batch.best(per)) {
@@ -300,5 +311,5 @@ pub fn solve_with_model(instances: &[Instance], m: &ModelOptions, bar: &Progress
             bar.inc(chunk.len() as u64);
         }
     }
-    Ok(out.into_iter().map(|r| r.expect("every instance decoded")).collect())
+    out.into_iter().map(|r| r.expect("every instance decoded")).collect()
 }

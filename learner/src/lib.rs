@@ -2,6 +2,9 @@
 //! exactly what the `learner` binary runs.
 
 pub mod bench;
+pub mod config;
 pub mod eval;
 pub mod generate;
 pub mod local_train;
+pub mod server;
+pub mod supervisor;

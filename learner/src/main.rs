@@ -1,5 +1,5 @@
-//! `learner`: evaluation and data commands today; the training server
-//! (`learner --port 50051`) arrives with the actor-learner issue.
+//! `learner`: the training server (`learner --port 50051`, actors join it)
+//! and the evaluation, data and benchmark commands.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -9,16 +9,30 @@ use common::rollout::Decode;
 use learner::eval::{EvalOptions, ModelOptions, SolverKind};
 use std::io::IsTerminal;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
 /// The CAADRL learner for the single-vehicle pickup and delivery problem.
+///
+/// Without a subcommand it is the training server: actors (`actor --workers 2`
+/// on this host over shared memory, or `actor --learner http://HOST:50051`
+/// from anywhere over gRPC) stream POMO trajectories, the learner checks each
+/// one (sizes, finiteness, feasibility, cost recomputed), trains on batches of
+/// --batch-size instances and broadcasts the new weights. `--actors N` starts
+/// N local actors itself. Metrics, checkpoints and a summary go to --log-dir;
+/// Ctrl-C (or SIGTERM) writes a checkpoint and stops, --resume continues.
+///
+/// Example: learner --actors 2 --problem pdp10-cluster --batch-size 64 --max-steps 100
 ///
 /// Node convention of every file: 0 is the depot, 1..n the pickups, n+i the
 /// delivery of pickup i; tours list the 2n customers in visiting order.
 #[derive(Parser)]
-#[command(version, about, long_about)]
+#[command(version, about, long_about, args_conflicts_with_subcommands = true)]
 struct Cli {
+    #[command(flatten)]
+    serve: learner::config::ServeArgs,
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Subcommand)]
@@ -110,7 +124,10 @@ enum Command {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
-    match cli.command {
+    let Some(command) = cli.command else {
+        return serve(&cli.serve);
+    };
+    match command {
         Command::Eval {
             data,
             solver,
@@ -164,6 +181,24 @@ fn main() -> Result<()> {
         }
         Command::Train(t) => learner::local_train::run(&t)?,
     }
+    Ok(())
+}
+
+/// The training server, stopped (with a checkpoint) by SIGINT or SIGTERM; a
+/// second Ctrl-C exits at once.
+fn serve(args: &learner::config::ServeArgs) -> Result<()> {
+    let cfg = args.resolve()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())?;
+        signal_hook::flag::register(sig, stop.clone())?;
+    }
+    let s = learner::server::serve(&cfg, stop)?;
+    let rejected: u64 = s.rejected.values().sum();
+    eprintln!(
+        "learner: {} steps, {:.1} instances/s; trajectories received {}, trained {}, stale {}, rejected {rejected},          dropped at shutdown {}",
+        s.steps, s.instances_per_s, s.received, s.trained, s.dropped_stale, s.dropped_at_shutdown
+    );
     Ok(())
 }
 

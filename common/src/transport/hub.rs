@@ -1,0 +1,181 @@
+//! The learner's side of both transports: where trajectory batches arrive,
+//! where the newest weights wait for actors, and who is connected.
+
+use proto::v1;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU32, AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+
+/// What became of one gRPC stream's batches, for its `PushSummary`.
+#[derive(Debug, Default)]
+pub struct PushTally {
+    pub accepted: AtomicU64,
+    pub rejected: AtomicU64,
+    pub dropped_stale: AtomicU64,
+    /// Batches the learner has looked at (the summary waits for all).
+    pub processed: AtomicU64,
+}
+
+/// A batch as it arrived, not yet checked.
+#[derive(Debug)]
+pub struct Inbound {
+    pub batch: v1::TrajectoryBatch,
+    /// Counts for the stream that carried it (gRPC only).
+    pub tally: Option<Arc<PushTally>>,
+}
+
+/// An actor heard from within this long counts as connected.
+const CONNECTED_WITHIN: Duration = Duration::from_secs(5);
+
+/// Shared by the learner's training loop and its transports.
+pub struct Hub {
+    config: v1::RunConfig,
+    inbox: mpsc::Sender<Inbound>,
+    weights: watch::Sender<Arc<v1::Weights>>,
+    next_actor: AtomicU32,
+    seen: Mutex<HashMap<u32, Instant>>,
+    grpc_watchers: AtomicUsize,
+    /// Batches submitted but not yet taken by the training loop, and the most
+    /// the transports let wait: beyond it they stop reading, so actors block
+    /// instead of producing trajectories that would go stale in a queue.
+    queued: AtomicUsize,
+    max_queued: usize,
+    /// Messages that did not decode or came from another run or version.
+    pub malformed: AtomicU64,
+}
+
+impl Hub {
+    /// A hub serving `config` (its `session` set by the caller) with the
+    /// first weights; actors that ask for an id get `first_actor_id`, then
+    /// the next ones not heard from. Returns the hub and the inbox the training loop drains.
+    pub fn new(
+        config: v1::RunConfig,
+        weights: v1::Weights,
+        first_actor_id: u32,
+        max_queued: usize,
+    ) -> (Arc<Hub>, mpsc::Receiver<Inbound>) {
+        let (tx, rx) = mpsc::channel();
+        let hub = Hub {
+            config,
+            inbox: tx,
+            weights: watch::Sender::new(Arc::new(weights)),
+            next_actor: AtomicU32::new(first_actor_id),
+            seen: Mutex::new(HashMap::new()),
+            grpc_watchers: AtomicUsize::new(0),
+            queued: AtomicUsize::new(0),
+            max_queued: max_queued.max(1),
+            malformed: AtomicU64::new(0),
+        };
+        (Arc::new(hub), rx)
+    }
+
+    pub fn run(&self) -> &str {
+        &self.config.run
+    }
+
+    pub fn session(&self) -> u64 {
+        self.config.session
+    }
+
+    /// The run config for an actor, with the id it asked for or a fresh one.
+    pub fn run_config_for(&self, requested: Option<u32>, nonce: u64) -> v1::RunConfig {
+        let id = requested.unwrap_or_else(|| {
+            let seen = self.seen.lock().expect("hub lock");
+            loop {
+                let id = self.next_actor.fetch_add(1, Ordering::Relaxed);
+                if !seen.contains_key(&id) {
+                    break id;
+                }
+            }
+        });
+        self.saw(id);
+        v1::RunConfig {
+            actor_id: id,
+            nonce,
+            ..self.config.clone()
+        }
+    }
+
+    /// Records that actor `id` was heard from.
+    pub fn saw(&self, id: u32) {
+        self.seen.lock().expect("hub lock").insert(id, Instant::now());
+    }
+
+    /// Actors heard from in the last few seconds, plus open gRPC weight streams
+    /// of actors not otherwise heard from.
+    pub fn connected_actors(&self) -> usize {
+        let now = Instant::now();
+        let recent = self
+            .seen
+            .lock()
+            .expect("hub lock")
+            .values()
+            .filter(|t| now.duration_since(**t) < CONNECTED_WITHIN)
+            .count();
+        recent.max(self.grpc_watchers.load(Ordering::Relaxed))
+    }
+
+    /// Hands a received batch to the training loop.
+    pub fn submit(&self, batch: v1::TrajectoryBatch, tally: Option<Arc<PushTally>>) {
+        self.saw(batch.actor_id);
+        self.queued.fetch_add(1, Ordering::Relaxed);
+        // The loop outlives the transports; a send error means it is gone
+        // and nobody is left to train on the batch.
+        let _ = self.inbox.send(Inbound { batch, tally });
+    }
+
+    /// The training loop took a batch out of the inbox.
+    pub fn took(&self) {
+        self.queued.fetch_sub(1, Ordering::Relaxed);
+    }
+
+    /// Whether the transports should read more batches now.
+    pub fn has_room(&self) -> bool {
+        self.queued.load(Ordering::Relaxed) < self.max_queued
+    }
+
+    /// Publishes new weights to every transport.
+    pub fn publish(&self, weights: v1::Weights) {
+        self.weights.send_replace(Arc::new(weights));
+    }
+
+    /// The newest weights.
+    pub fn weights(&self) -> Arc<v1::Weights> {
+        self.weights.borrow().clone()
+    }
+
+    /// A receiver that wakes on every new version.
+    pub fn watch_weights(&self) -> watch::Receiver<Arc<v1::Weights>> {
+        self.weights.subscribe()
+    }
+
+    /// Counts an open gRPC weights stream until the guard drops.
+    pub fn grpc_watcher(self: &Arc<Self>) -> WatcherGuard {
+        self.grpc_watchers.fetch_add(1, Ordering::Relaxed);
+        WatcherGuard(self.clone())
+    }
+
+    /// Marks the run finished: the last weights go out with `finished` set,
+    /// which tells actors to exit.
+    pub fn finish(&self) {
+        let mut last = (*self.weights()).clone();
+        last.finished = true;
+        self.publish(last);
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.weights.borrow().finished
+    }
+}
+
+/// See [`Hub::grpc_watcher`].
+pub struct WatcherGuard(Arc<Hub>);
+
+impl Drop for WatcherGuard {
+    fn drop(&mut self) {
+        self.0.grpc_watchers.fetch_sub(1, Ordering::Relaxed);
+    }
+}

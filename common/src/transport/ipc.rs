@@ -1,0 +1,377 @@
+//! iceoryx2 shared memory between the processes of one host.
+//!
+//! Three publish-subscribe services per run, named after it so two runs on
+//! one host never mix: `caadrl/RUN/to-learner` (many actors publish hellos
+//! and trajectory batches, the learner subscribes, lossless), `caadrl/RUN/config`
+//! (the learner's answers to hellos) and `caadrl/RUN/weights` (history 1: a
+//! late joiner gets the newest weights at once). Payloads are byte slices:
+//! one kind byte, then the encoded `caadrl.v1` message.
+//!
+//! iceoryx2 may drop what is sent right after a port appears, so nothing
+//! relies on the first message: an actor repeats its hello until it holds a
+//! config and weights (then once a second, as a heartbeat), and the learner
+//! answers a hello from an actor that is behind by sending config and weights
+//! again. A batch that reached no subscriber (learner not there yet, or
+//! restarting) stays with the actor and is sent again. Iceoryx2 objects are
+//! not `Send`: each endpoint lives on its own thread.
+
+use super::{Hub, Link};
+use crate::wire::check_peer;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use prost::Message;
+use proto::v1;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use tokio::sync::mpsc;
+
+const HELLO: u8 = 1;
+const BATCH: u8 = 2;
+const CONFIG: u8 = 3;
+const WEIGHTS: u8 = 4;
+
+/// Local actor processes one run can have (subscribers of the weights).
+pub const MAX_LOCAL_ACTORS: usize = 16;
+
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2 ({what}): {message}")]
+pub struct IpcError {
+    what: String,
+    message: String,
+}
+
+fn err(what: impl Into<String>, e: impl std::fmt::Debug) -> IpcError {
+    IpcError {
+        what: what.into(),
+        message: format!("{e:?}"),
+    }
+}
+
+type Factory = PortFactory<ipc::Service, [u8], ()>;
+type Pub = Publisher<ipc::Service, [u8], ()>;
+type Sub = Subscriber<ipc::Service, [u8], ()>;
+
+fn node() -> Result<Node<ipc::Service>, IpcError> {
+    // iceoryx2 warns that it found no config file; its defaults are what we
+    // want. IOX2_LOG_LEVEL=Warn (or Debug) brings its messages back.
+    set_log_level_from_env_or(LogLevel::Error);
+    let mut cfg = Config::global_config().clone();
+    // The project's files under /dev/shm and /tmp/iceoryx2 are recognisable
+    // (and removable) by their prefix; the run name in every service name
+    // keeps runs apart.
+    cfg.global.prefix = FileName::new(b"caadrl_").map_err(|e| err("prefix", e))?;
+    NodeBuilder::new()
+        .config(&cfg)
+        // The binaries handle SIGINT/SIGTERM themselves (checkpoint, clean exit).
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| err("node", e))
+}
+
+struct Services {
+    node: Node<ipc::Service>,
+    to_learner: Factory,
+    config: Factory,
+    weights: Factory,
+}
+
+fn services(run: &str) -> Result<Services, IpcError> {
+    let node = node()?;
+    let open = |topic: &str, publishers: usize, subscribers: usize, buffer: usize, history: usize, lossy: bool| {
+        let name = format!("caadrl/{run}/{topic}");
+        let service_name = ServiceName::new(&name).map_err(|e| err(&name, e))?;
+        node.service_builder(&service_name)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(publishers)
+            .max_subscribers(subscribers)
+            .max_nodes(4 * MAX_LOCAL_ACTORS)
+            .subscriber_max_buffer_size(buffer)
+            .subscriber_max_borrowed_samples(1)
+            .history_size(history)
+            .enable_safe_overflow(lossy)
+            .open_or_create()
+            .map_err(|e| {
+                err(
+                    &name,
+                    format!(
+                        "{e:?} (a service left by another version? remove /dev/shm/caadrl_* and \
+                         /tmp/iceoryx2/*caadrl_* when no run is active, or use another --run)"
+                    ),
+                )
+            })
+    };
+    Ok(Services {
+        to_learner: open("to-learner", 4 * MAX_LOCAL_ACTORS, 2, 4, 0, false)?,
+        config: open("config", 2, MAX_LOCAL_ACTORS, 8, 0, true)?,
+        weights: open("weights", 2, MAX_LOCAL_ACTORS, 1, 1, true)?,
+        node,
+    })
+}
+
+fn publisher(f: &Factory, what: &str, initial: usize) -> Result<Pub, IpcError> {
+    f.publisher_builder()
+        .initial_max_slice_len(initial.max(1024))
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .max_loaned_samples(1)
+        .create()
+        .map_err(|e| err(what, e))
+}
+
+fn subscriber(f: &Factory, what: &str) -> Result<Sub, IpcError> {
+    f.subscriber_builder().create().map_err(|e| err(what, e))
+}
+
+/// Sends one message; returns how many subscribers got it.
+fn send(p: &Pub, kind: u8, body: &[u8]) -> Result<usize, IpcError> {
+    let sample = p.loan_slice_uninit(body.len() + 1).map_err(|e| err("loan", e))?;
+    let sample = sample.write_from_fn(|i| if i == 0 { kind } else { body[i - 1] });
+    sample.send().map_err(|e| err("send", e))
+}
+
+/// Drains a subscriber while `more()`, handing each (kind, body) to `f`.
+fn drain(s: &Sub, more: impl Fn() -> bool, mut f: impl FnMut(u8, &[u8])) -> Result<bool, IpcError> {
+    let mut any = false;
+    while more()
+        && let Some(sample) = s.receive().map_err(|e| err("receive", e))?
+    {
+        any = true;
+        if let Some((&kind, body)) = sample.payload().split_first() {
+            f(kind, body);
+        }
+    }
+    Ok(any)
+}
+
+/// Runs `body` on its own thread once `setup` succeeded there, returning the
+/// setup's error to the caller otherwise.
+fn spawn<S: 'static>(
+    name: &str,
+    setup: impl FnOnce() -> Result<S, IpcError> + Send + 'static,
+    body: impl FnOnce(S) + Send + 'static,
+) -> Result<JoinHandle<()>, IpcError> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let handle = std::thread::Builder::new()
+        .name(name.into())
+        .spawn(move || match setup() {
+            Ok(s) => {
+                let _ = tx.send(Ok(()));
+                body(s)
+            }
+            Err(e) => {
+                let _ = tx.send(Err(e));
+            }
+        })
+        .map_err(|e| err("thread", e))?;
+    rx.recv().map_err(|e| err("thread", e))??;
+    Ok(handle)
+}
+
+/// The learner's endpoint: forwards batches into the hub, answers hellos,
+/// publishes every new weights version; returns once the run is finished
+/// (after giving actors a moment to read that) or `stop` is set.
+pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<()>, IpcError> {
+    let run = hub.run().to_string();
+    let size = hub.weights().encoded_len();
+    let setup = move || {
+        let s = services(&run)?;
+        let ports = (
+            subscriber(&s.to_learner, "to-learner subscriber")?,
+            publisher(&s.config, "config publisher", 4096)?,
+            publisher(&s.weights, "weights publisher", size + 64)?,
+        );
+        Ok((s, ports))
+    };
+    spawn("ipc-learner", setup, move |(s, (inbox, config, weights))| {
+        let mut watch = hub.watch_weights();
+        watch.mark_changed();
+        let mut finished_at: Option<Instant> = None;
+        let mut last_cleanup = Instant::now();
+        let mut warned = false;
+        loop {
+            let mut hellos = Vec::new();
+            // Backpressure: what stays unread fills the actors' buffers, so they wait.
+            let busy = drain(
+                &inbox,
+                || hub.has_room(),
+                |kind, body| match kind {
+                    HELLO => match v1::ActorHello::decode(body) {
+                        Ok(h) => hellos.push(h),
+                        Err(e) => malformed(&hub, &mut warned, format!("hello: {e}")),
+                    },
+                    BATCH => match v1::TrajectoryBatch::decode(body) {
+                        Ok(b) => match check_peer(b.protocol_version, &b.run, hub.run()) {
+                            Ok(()) => hub.submit(b, None),
+                            Err(e) => malformed(&hub, &mut warned, e.to_string()),
+                        },
+                        Err(e) => malformed(&hub, &mut warned, format!("trajectory batch: {e}")),
+                    },
+                    k => malformed(&hub, &mut warned, format!("unknown message kind {k}")),
+                },
+            )
+            .unwrap_or_else(|e| {
+                eprintln!("learner: {e}");
+                false
+            });
+            let current = hub.weights();
+            let mut resend = watch.has_changed().unwrap_or(false);
+            for h in hellos {
+                if let Err(e) = check_peer(h.protocol_version, &h.run, hub.run()) {
+                    malformed(&hub, &mut warned, e.to_string());
+                    continue;
+                }
+                if h.session != hub.session() {
+                    let c = hub.run_config_for(h.actor_id, h.nonce);
+                    if let Err(e) = send(&config, CONFIG, &c.encode_to_vec()) {
+                        eprintln!("learner: {e}");
+                    }
+                } else if let Some(id) = h.actor_id {
+                    hub.saw(id);
+                }
+                resend |= h.session != hub.session() || h.weights_version != current.version;
+            }
+            if resend {
+                let w = watch.borrow_and_update().clone();
+                if let Err(e) = send(&weights, WEIGHTS, &w.encode_to_vec()) {
+                    eprintln!("learner: {e}");
+                }
+                if w.finished && finished_at.is_none() {
+                    finished_at = Some(Instant::now());
+                }
+            }
+            // Actors read the final message within their poll interval.
+            if finished_at.is_some_and(|t| t.elapsed() > Duration::from_millis(500)) || stop.load(Ordering::Relaxed) {
+                break;
+            }
+            if last_cleanup.elapsed() > Duration::from_secs(1) {
+                s.node.try_cleanup_dead_nodes();
+                last_cleanup = Instant::now();
+            }
+            if !busy {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+    })
+}
+
+fn malformed(hub: &Hub, warned: &mut bool, what: String) {
+    hub.malformed.fetch_add(1, Ordering::Relaxed);
+    if !*warned {
+        eprintln!("learner: refused a shared-memory message: {what} (further ones are only counted)");
+        *warned = true;
+    }
+}
+
+/// The actor's endpoint: hellos until the learner answered (then a heartbeat),
+/// config and weights into the link, queued batches out. Returns when the
+/// run is finished or `stop` is set.
+pub fn connect_actor(
+    link: Arc<Link>,
+    mut outgoing: mpsc::Receiver<v1::TrajectoryBatch>,
+    run: String,
+    actor_id: Option<u32>,
+    stop: Arc<AtomicBool>,
+) -> Result<JoinHandle<()>, IpcError> {
+    let r = run.clone();
+    let setup = move || {
+        let s = services(&r)?;
+        let ports = (
+            publisher(&s.to_learner, "to-learner publisher", 64 << 10)?,
+            subscriber(&s.config, "config subscriber")?,
+            subscriber(&s.weights, "weights subscriber")?,
+        );
+        Ok((s, ports))
+    };
+    let nonce = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(1, |d| d.as_nanos() as u64)
+        ^ ((std::process::id() as u64) << 32);
+    spawn("ipc-actor", setup, move |(s, (to_learner, config, weights))| {
+        let mut id = actor_id;
+        let mut last_hello: Option<Instant> = None;
+        let mut last_cleanup = Instant::now();
+        let mut pending: Option<Vec<u8>> = None;
+        let mut retry_at = Instant::now();
+        while !stop.load(Ordering::Relaxed) && !link.is_finished() {
+            let held = link.held();
+            let session = link.config().map_or(0, |c| c.session);
+            let every = if held.is_some() && session != 0 {
+                Duration::from_secs(1)
+            } else {
+                Duration::from_millis(100)
+            };
+            if last_hello.is_none_or(|t| t.elapsed() >= every) {
+                let h = v1::ActorHello {
+                    protocol_version: proto::PROTOCOL_VERSION,
+                    run: run.clone(),
+                    actor_id: id,
+                    nonce,
+                    session,
+                    weights_version: held.map_or(u64::MAX, |h| h.1),
+                };
+                let _ = send(&to_learner, HELLO, &h.encode_to_vec());
+                last_hello = Some(Instant::now());
+            }
+            let mut busy = drain(
+                &config,
+                || true,
+                |kind, body| {
+                    if let (CONFIG, Ok(c)) = (kind, v1::RunConfig::decode(body))
+                        && c.nonce == nonce
+                        && c.session != session
+                    {
+                        id = Some(c.actor_id);
+                        if let Err(e) = link.set_config(c) {
+                            eprintln!("actor: refused the learner's {e}");
+                        }
+                    }
+                },
+            )
+            .unwrap_or(false);
+            busy |= drain(
+                &weights,
+                || true,
+                |kind, body| {
+                    if let (WEIGHTS, Ok(w)) = (kind, v1::Weights::decode(body))
+                        && let Err(e) = link.set_weights(&w)
+                    {
+                        eprintln!("actor: refused weights: {e}");
+                    }
+                },
+            )
+            .unwrap_or(false);
+            if pending.is_none()
+                && let Ok(b) = outgoing.try_recv()
+            {
+                pending = Some(b.encode_to_vec());
+            }
+            if let Some(bytes) = &pending
+                && Instant::now() >= retry_at
+            {
+                match send(&to_learner, BATCH, bytes) {
+                    Ok(n) if n > 0 => {
+                        pending = None;
+                        busy = true;
+                    }
+                    // Nobody took it (no learner, or its buffer is full): keep it.
+                    Ok(_) => retry_at = Instant::now() + Duration::from_millis(50),
+                    Err(e) => {
+                        eprintln!("actor: {e}");
+                        retry_at = Instant::now() + Duration::from_millis(500);
+                    }
+                }
+            }
+            if last_cleanup.elapsed() > Duration::from_secs(1) {
+                s.node.try_cleanup_dead_nodes();
+                last_cleanup = Instant::now();
+            }
+            if !busy {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+    })
+}

@@ -1,0 +1,81 @@
+//! How trajectories reach the learner and weights reach the actors.
+//!
+//! Two transports carry the same `caadrl.v1` messages: iceoryx2 shared memory
+//! between processes of one host ([`ipc`]) and gRPC across hosts ([`grpc`]).
+//! Neither decides anything: on the learner's side both feed one [`Hub`]
+//! (an inbox of trajectory batches, the newest weights, the run config); on
+//! the actor's side both fill one [`Link`] (the run config and decoded
+//! weights the workers read, a queue of batches they send).
+
+pub mod grpc;
+pub mod hub;
+pub mod ipc;
+pub mod link;
+
+pub use hub::{Hub, Inbound, PushTally};
+pub use link::{Link, Snapshot};
+
+use proto::v1;
+use sha2::{Digest, Sha256};
+
+/// A weights message for `bytes` (burnpack), with their SHA-256.
+pub fn weights_message(version: u64, bytes: Vec<u8>, session: u64, finished: bool) -> v1::Weights {
+    let sha256 = Sha256::digest(&bytes).to_vec();
+    v1::Weights {
+        version,
+        weights: bytes,
+        sha256,
+        session,
+        finished,
+    }
+}
+
+/// Checks a weights message's hash against its bytes.
+pub fn verify_weights(w: &v1::Weights) -> Result<(), String> {
+    if Sha256::digest(&w.weights).as_slice() != w.sha256.as_slice() {
+        return Err(format!(
+            "weights version {}: the SHA-256 of {} bytes does not match the message's (corrupted in transit?)",
+            w.version,
+            w.weights.len()
+        ));
+    }
+    Ok(())
+}
+
+/// Run names become iceoryx2 service names and directory names: letters,
+/// digits, `-` and `_`, 1 to 64 of them.
+pub fn check_run_name(run: &str) -> Result<(), String> {
+    let ok =
+        !run.is_empty() && run.len() <= 64 && run.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "run name `{run}`: use 1 to 64 letters, digits, `-` or `_` (it names shared-memory services)"
+        ))
+    }
+}
+
+/// The default run name: a bare `actor` joins a bare `learner`.
+pub const DEFAULT_RUN: &str = "default";
+
+/// gRPC messages may be this large (tonic's default of 4 MiB is smaller than
+/// the default model's 7.8 MB of weights).
+pub const MAX_MESSAGE_BYTES: usize = 256 << 20;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weights_hash_catches_a_flipped_byte_and_run_names_are_checked() {
+        let mut w = weights_message(3, vec![1, 2, 3, 4], 9, false);
+        assert!(verify_weights(&w).is_ok());
+        w.weights[2] ^= 1;
+        assert!(verify_weights(&w).unwrap_err().contains("version 3"));
+        assert!(check_run_name("pdp20-cluster_1").is_ok());
+        for bad in ["", "a/b", "a b", &"x".repeat(65)] {
+            assert!(check_run_name(bad).is_err(), "{bad}");
+        }
+    }
+}

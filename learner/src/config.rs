@@ -1,0 +1,272 @@
+//! The training server's configuration: a TOML file (`--config run.toml`)
+//! whose every field a flag of the same name overrides.
+
+use anyhow::{Context, Result, bail};
+use common::ProblemClass;
+use common::model::PolicyConfig;
+use common::train::OptimConfig;
+use common::transport::{DEFAULT_RUN, check_run_name};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Everything a training run is, as written to `LOG_DIR/run.toml`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServeConfig {
+    /// Names the run: its shared-memory services and its default log dir.
+    pub run: String,
+    pub problem: ProblemClass,
+    /// Instances per learner step (each with n POMO rollouts).
+    pub batch_size: usize,
+    /// Instances per actor batch (what a worker sends at once).
+    pub actor_batch: usize,
+    /// Stop after this many learner steps (counted across resumes).
+    pub max_steps: Option<u64>,
+    /// Stop after this many seconds of this invocation.
+    pub max_time_s: Option<f64>,
+    /// Train on trajectories at most this many versions old (0: synchronous).
+    pub max_staleness: u64,
+    /// Seeds the weights and every actor's instance and sampling streams.
+    pub seed: u64,
+    pub model: PolicyConfig,
+    pub optim: OptimConfig,
+    /// Where metrics, checkpoints, actor logs and the summary go (default runs/RUN).
+    pub log_dir: Option<PathBuf>,
+    /// gRPC port (0: any free port, printed at start).
+    pub port: u16,
+    /// Address to serve gRPC on.
+    pub bind: String,
+    /// Local actor processes to start and supervise (over shared memory).
+    pub actors: usize,
+    /// Worker threads of each local actor.
+    pub workers_per_actor: usize,
+    /// The actor executable (default: `actor` beside this executable).
+    pub actor_bin: Option<PathBuf>,
+    pub checkpoint_every: u64,
+    /// Validation set (JSON Lines), decoded greedily (multi-start).
+    pub validate: Option<PathBuf>,
+    /// Validate every this many steps (0: only at the end).
+    pub eval_every: u64,
+    /// Continue from LOG_DIR/checkpoint.
+    pub resume: bool,
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
+        ServeConfig {
+            run: DEFAULT_RUN.into(),
+            problem: "pdp20-cluster".parse().expect("a class"),
+            batch_size: 512,
+            actor_batch: 32,
+            max_steps: None,
+            max_time_s: None,
+            max_staleness: 2,
+            seed: 1,
+            model: PolicyConfig::default(),
+            optim: OptimConfig::default(),
+            log_dir: None,
+            port: 50051,
+            bind: "0.0.0.0".into(),
+            actors: 0,
+            workers_per_actor: 1,
+            actor_bin: None,
+            checkpoint_every: 50,
+            validate: None,
+            eval_every: 0,
+            resume: false,
+        }
+    }
+}
+
+/// The flags of the training server; each overrides the config file's field.
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct ServeArgs {
+    /// TOML file with any of the fields below (names with `_`), plus [model] and [optim] tables.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// gRPC port actors on other hosts connect to (0: any free port). [default: 50051]
+    #[arg(long)]
+    pub port: Option<u16>,
+    /// Address the gRPC server binds. [default: 0.0.0.0]
+    #[arg(long, value_name = "ADDR")]
+    pub bind: Option<String>,
+    /// Problem class and distribution, e.g. pdp20-cluster. [default: pdp20-cluster]
+    #[arg(long, value_name = "CLASS")]
+    pub problem: Option<ProblemClass>,
+    /// Instances per learner step, each with n POMO rollouts. [default: 512]
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Instances per actor batch. [default: 32]
+    #[arg(long)]
+    pub actor_batch: Option<usize>,
+    /// Stop after this many learner steps, counted across resumes. [default: none]
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// Stop after this many seconds. [default: none]
+    #[arg(long, value_name = "SECONDS")]
+    pub max_time: Option<f64>,
+    /// Drop trajectories more than this many weight versions old; 0 trains
+    /// strictly on-policy (the learner waits for a full batch of the current
+    /// version). [default: 2]
+    #[arg(long)]
+    pub max_staleness: Option<u64>,
+    /// Run name: keeps runs on one host apart; actors join with --run. [default: default]
+    #[arg(long, value_name = "NAME")]
+    pub run: Option<String>,
+    /// Directory for metrics.jsonl, checkpoint/, actor logs and summary.json. [default: runs/RUN]
+    #[arg(long, value_name = "DIR")]
+    pub log_dir: Option<PathBuf>,
+    /// Start and supervise N local actor processes (shared memory; restarted if they die). [default: 0]
+    #[arg(long, value_name = "N")]
+    pub actors: Option<usize>,
+    /// Worker threads of each local actor. [default: 1]
+    #[arg(long)]
+    pub workers_per_actor: Option<usize>,
+    /// The actor executable for --actors. [default: `actor` beside this executable]
+    #[arg(long, value_name = "FILE")]
+    pub actor_bin: Option<PathBuf>,
+    /// Continue from LOG_DIR/checkpoint (weights, optimiser, step, seed).
+    #[arg(long)]
+    pub resume: bool,
+    /// Seed of the weights and of every actor's streams. [default: 1]
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Adam learning rate. [default: 1e-4]
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Policy configuration as JSON, e.g. '{"n_layers": 3}' (fields of the [model] table).
+    #[arg(long, value_name = "JSON")]
+    pub model: Option<String>,
+    /// Steps between checkpoints. [default: 50]
+    #[arg(long)]
+    pub checkpoint_every: Option<u64>,
+    /// Validation set (JSON Lines), decoded greedily; evaluated at the end and every --eval-every steps.
+    #[arg(long, value_name = "FILE")]
+    pub validate: Option<PathBuf>,
+    /// Steps between validations (0: only at the end). [default: 0]
+    #[arg(long)]
+    pub eval_every: Option<u64>,
+}
+
+impl ServeArgs {
+    /// The config file (if any) with the flags applied, checked.
+    pub fn resolve(&self) -> Result<ServeConfig> {
+        let mut c = match &self.config {
+            Some(path) => read_config(path)?,
+            None => ServeConfig::default(),
+        };
+        macro_rules! take {
+            ($($f:ident => $g:ident),*) => { $( if let Some(v) = &self.$f { c.$g = v.clone(); } )* };
+        }
+        take!(port => port, bind => bind, problem => problem, batch_size => batch_size,
+              actor_batch => actor_batch, max_staleness => max_staleness, run => run,
+              actors => actors, workers_per_actor => workers_per_actor, seed => seed,
+              checkpoint_every => checkpoint_every, eval_every => eval_every);
+        if self.max_steps.is_some() {
+            c.max_steps = self.max_steps;
+        }
+        if self.max_time.is_some() {
+            c.max_time_s = self.max_time;
+        }
+        if self.log_dir.is_some() {
+            c.log_dir = self.log_dir.clone();
+        }
+        if self.actor_bin.is_some() {
+            c.actor_bin = self.actor_bin.clone();
+        }
+        if self.validate.is_some() {
+            c.validate = self.validate.clone();
+        }
+        if let Some(lr) = self.lr {
+            c.optim.lr = lr;
+        }
+        if let Some(json) = &self.model {
+            c.model = serde_json::from_str(json).context("--model: not a policy configuration")?;
+        }
+        c.resume |= self.resume;
+        c.check()?;
+        Ok(c)
+    }
+}
+
+fn read_config(path: &Path) -> Result<ServeConfig> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("--config {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("--config {}", path.display()))
+}
+
+impl ServeConfig {
+    /// Refuses settings that cannot train, naming the field.
+    pub fn check(&self) -> Result<()> {
+        check_run_name(&self.run).map_err(anyhow::Error::msg).context("run")?;
+        self.model.validate().map_err(anyhow::Error::msg).context("model")?;
+        for (name, v) in [
+            ("batch_size", self.batch_size),
+            ("actor_batch", self.actor_batch),
+            ("workers_per_actor", self.workers_per_actor),
+        ] {
+            if v == 0 {
+                bail!("{name} must be at least 1");
+            }
+        }
+        if self.actors > common::transport::ipc::MAX_LOCAL_ACTORS {
+            bail!(
+                "actors: at most {} local actors per run (more can join over gRPC from other hosts)",
+                common::transport::ipc::MAX_LOCAL_ACTORS
+            );
+        }
+        if self.optim.lr <= 0.0 || !self.optim.lr.is_finite() {
+            bail!("optim.lr must be a positive number, not {}", self.optim.lr);
+        }
+        if self.max_time_s.is_some_and(|t| t <= 0.0 || t.is_nan()) {
+            bail!("max_time must be a positive number of seconds");
+        }
+        if let Some(v) = &self.validate
+            && !v.is_file()
+        {
+            bail!("validate: {} is not a file", v.display());
+        }
+        Ok(())
+    }
+
+    pub fn log_dir(&self) -> PathBuf {
+        self.log_dir
+            .clone()
+            .unwrap_or_else(|| Path::new("runs").join(&self.run))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_override_the_file_and_bad_fields_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.toml");
+        std::fs::write(&path, "run = \"a\"\nbatch_size = 64\n[model]\nn_layers = 2\n").unwrap();
+        let args = ServeArgs {
+            config: Some(path.clone()),
+            batch_size: Some(16),
+            ..Default::default()
+        };
+        let c = args.resolve().unwrap();
+        assert_eq!((c.run.as_str(), c.batch_size, c.model.n_layers), ("a", 16, 2));
+        assert_eq!(toml::from_str::<ServeConfig>(&toml::to_string(&c).unwrap()).unwrap(), c);
+        std::fs::write(&path, "batch_sise = 64\n").unwrap();
+        let e = format!("{:#}", args.resolve().unwrap_err());
+        assert!(e.contains("batch_sise"), "{e}");
+        std::fs::write(&path, "problem = \"pdp7-cluster\"\n").unwrap();
+        let e = format!("{:#}", args.resolve().unwrap_err());
+        assert!(e.contains("pdp7"), "{e}");
+        let e = format!(
+            "{:#}",
+            ServeArgs {
+                run: Some("a/b".into()),
+                ..Default::default()
+            }
+            .resolve()
+            .unwrap_err()
+        );
+        assert!(e.contains("run name"), "{e}");
+    }
+}

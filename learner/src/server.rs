@@ -1,0 +1,439 @@
+//! The training server: actors deliver trajectories (shared memory or gRPC),
+//! the learner checks them, assembles batches, steps, and broadcasts weights.
+//!
+//! One loop on one thread owns the model, so every decision (accept, drop
+//! stale, reject, train) happens in order and is counted in one
+//! [`Accounting`]; the transports only move bytes.
+
+use crate::config::ServeConfig;
+use crate::supervisor::Supervisor;
+use anyhow::{Context, Result};
+use common::actor_batch::{Accounting, Assembler, Offer, RejectReason};
+use common::data::read_instances;
+use common::model::Backend;
+use common::rollout::{Decode, rollouts_per_instance};
+use common::train::{Learner, StepStats, Trajectories};
+use common::transport::{Hub, Inbound, grpc, ipc, weights_message};
+use common::wire::{batch_from_wire, model_to_wire};
+use indicatif::{ProgressBar, ProgressStyle};
+use proto::v1;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// One line of `metrics.jsonl`: a learner step.
+#[derive(Clone, Debug, Serialize)]
+pub struct StepRecord {
+    #[serde(flatten)]
+    pub stats: StepStats,
+    /// The weights version after the step.
+    pub version: u64,
+    pub instances_per_s: f64,
+    /// Mean versions behind of the instances trained on.
+    pub staleness: f64,
+    pub mean_p_stay: Option<f64>,
+    pub rejected: u64,
+    pub dropped_stale: u64,
+    pub actors: usize,
+    pub seconds: f64,
+}
+
+/// What one actor delivered.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ActorRecord {
+    pub batches: u64,
+    pub trajectories: u64,
+    pub rejected_batches: u64,
+    /// Weights version of its first batch, and the learner's version when it arrived.
+    pub first_batch_version: Option<u64>,
+    pub version_at_first_batch: Option<u64>,
+}
+
+/// `summary.json`: how the run went.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub run: String,
+    pub steps: u64,
+    pub steps_this_run: u64,
+    pub seconds: f64,
+    pub instances_per_s: f64,
+    pub received: u64,
+    pub trained: u64,
+    pub dropped_stale: u64,
+    pub rejected: BTreeMap<String, u64>,
+    pub dropped_at_shutdown: u64,
+    pub malformed_messages: u64,
+    pub actor_restarts: u64,
+    pub validation: Option<f64>,
+    pub interrupted: bool,
+    pub actors: BTreeMap<u32, ActorRecord>,
+    pub grpc_address: String,
+}
+
+/// Actors that do not choose an id (`actor --id`) get one from here up, so
+/// they never collide with chosen ones (supervised actors are 0..N).
+pub const FIRST_ASSIGNED_ID: u32 = 1000;
+
+/// Trains until the budget is spent or `stop` is set (then checkpoints).
+pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
+    let log_dir = cfg.log_dir();
+    let ckpt = log_dir.join("checkpoint");
+    std::fs::create_dir_all(&log_dir).with_context(|| format!("log dir {}", log_dir.display()))?;
+    let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
+    let mut learner = if cfg.resume {
+        let l = Learner::load(&ckpt, &device).context("--resume")?;
+        eprintln!("learner: resumed {} at step {}", ckpt.display(), l.step);
+        l
+    } else {
+        Learner::new(&cfg.model, cfg.optim.clone(), cfg.seed, &device)
+    };
+    learner.config.lr = cfg.optim.lr;
+    std::fs::write(log_dir.join("run.toml"), toml::to_string(cfg)?)?;
+    let validation = match &cfg.validate {
+        Some(v) => Some(read_instances(v)?.strict()?),
+        None => None,
+    };
+
+    let n = cfg.problem.n_pairs;
+    let per_instance = rollouts_per_instance(n, Decode::Sample(n));
+    let session = session_id();
+    let run_config = v1::RunConfig {
+        protocol_version: proto::PROTOCOL_VERSION,
+        run: cfg.run.clone(),
+        problem: cfg.problem.to_string(),
+        model: Some(model_to_wire(learner.model.config())),
+        rollouts_per_instance: per_instance as u32,
+        instances_per_batch: cfg.actor_batch as u32,
+        seed: learner.seed,
+        max_staleness: cfg.max_staleness as u32,
+        actor_id: 0,
+        session,
+        nonce: 0,
+    };
+    let first = weights_message(learner.step, learner.weights()?, session, false);
+    // Two training batches' worth of actor batches may wait in the inbox.
+    let max_queued = (2 * cfg.batch_size).div_ceil(cfg.actor_batch).max(4);
+    let (hub, inbox) = Hub::new(run_config, first, FIRST_ASSIGNED_ID, max_queued);
+
+    // Transports: gRPC on a small runtime, shared memory on its own thread.
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let addr = format!("{}:{}", cfg.bind, cfg.port);
+    let listener = rt
+        .block_on(tokio::net::TcpListener::bind(&addr))
+        .with_context(|| format!("gRPC: cannot listen on {addr} (port in use? try --port 0 for any free port)"))?;
+    let grpc_address = listener.local_addr()?.to_string();
+    let (shutdown_tx, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
+    let server = rt.spawn(grpc::serve(hub.clone(), listener, async {
+        let _ = shutdown_rx.await;
+    }));
+    let ipc_stop = Arc::new(AtomicBool::new(false));
+    let ipc_thread = ipc::serve_learner(hub.clone(), ipc_stop.clone())?;
+    eprintln!(
+        "learner: run `{}` ({}), gRPC on {grpc_address} (actor --learner http://HOST:PORT --run {0}), \
+         shared memory for local actors (actor --run {0}); logs in {}",
+        cfg.run,
+        cfg.problem,
+        log_dir.display()
+    );
+    let mut supervisor = if cfg.actors > 0 {
+        Some(Supervisor::start(cfg, &log_dir)?)
+    } else {
+        None
+    };
+
+    let mut metrics = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log_dir.join("metrics.jsonl"))?;
+    let mut intake = Intake {
+        n,
+        per_instance,
+        assembler: Assembler::new(cfg.batch_size, cfg.max_staleness),
+        actors: BTreeMap::new(),
+        p_stay: Vec::new(),
+    };
+    let start = Instant::now();
+    let start_step = learner.step;
+    let mut last_val: Option<f64> = None;
+    let progress = Progress::new(cfg, start_step);
+    let mut last_line = Instant::now();
+
+    let budget_left = |learner: &Learner| {
+        cfg.max_steps.is_none_or(|m| learner.step < m)
+            && cfg.max_time_s.is_none_or(|t| start.elapsed().as_secs_f64() < t)
+    };
+    let mut step_started = Instant::now();
+    while budget_left(&learner) && !stop.load(Ordering::Relaxed) {
+        match inbox.recv_timeout(Duration::from_millis(100)) {
+            Ok(inb) => intake.receive(&hub, inb, learner.step),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        while let Ok(inb) = inbox.try_recv() {
+            intake.receive(&hub, inb, learner.step);
+        }
+        if let Some(batches) = intake.assembler.take(learner.step) {
+            let version = learner.step;
+            let staleness = batches
+                .iter()
+                .map(|b| (version - b.weights_version.min(version)) as f64 * b.instances.len() as f64)
+                .sum::<f64>()
+                / cfg.batch_size as f64;
+            let stats = learner.train_step(&Trajectories::from_actor_batches(&batches));
+            hub.publish(weights_message(learner.step, learner.weights()?, session, false));
+            let secs = step_started.elapsed().as_secs_f64();
+            step_started = Instant::now();
+            let acc = &intake.assembler.accounting;
+            let record = StepRecord {
+                stats,
+                version: learner.step,
+                instances_per_s: cfg.batch_size as f64 / secs.max(1e-9),
+                staleness,
+                mean_p_stay: take_mean(&mut intake.p_stay),
+                rejected: acc.rejected_total(),
+                dropped_stale: acc.dropped_stale,
+                actors: hub.connected_actors(),
+                seconds: start.elapsed().as_secs_f64(),
+            };
+            writeln!(metrics, "{}", serde_json::to_string(&record)?)?;
+            let checkpoint = learner.step % cfg.checkpoint_every.max(1) == 0;
+            if checkpoint {
+                learner.save(&ckpt)?;
+            }
+            if cfg.eval_every > 0
+                && learner.step % cfg.eval_every == 0
+                && let Some(v) = &validation
+            {
+                last_val = Some(validate(&learner, v));
+            }
+            progress.step(&record, last_val);
+            if !progress.tty && (checkpoint || last_line.elapsed() > Duration::from_secs(30)) {
+                eprintln!("{}", progress.line(&record, last_val));
+                last_line = Instant::now();
+            }
+        } else {
+            progress.idle(&intake.assembler, hub.connected_actors());
+        }
+    }
+    let interrupted = stop.load(Ordering::Relaxed);
+    progress.bar.finish_and_clear();
+
+    // Whatever arrived but was not trained on is counted, never silently lost.
+    while let Ok(inb) = inbox.try_recv() {
+        intake.receive(&hub, inb, learner.step);
+    }
+    intake.assembler.shutdown();
+    learner.save(&ckpt)?;
+    let steps_this_run = learner.step - start_step;
+    let seconds = start.elapsed().as_secs_f64();
+    eprintln!(
+        "learner: {} at step {} ({steps_this_run} steps in {seconds:.1} s); checkpoint in {}",
+        if interrupted { "interrupted" } else { "finished" },
+        learner.step,
+        ckpt.display()
+    );
+    if !interrupted && let Some(v) = &validation {
+        last_val = Some(validate(&learner, v));
+    }
+    if let (Some(c), Some(v)) = (last_val, &cfg.validate) {
+        eprintln!("learner: validation {}: greedy mean cost {c:.4}", v.display());
+    }
+
+    // Tell actors the run is over, give them a moment, then stop serving.
+    hub.finish();
+    let _ = ipc_thread.join();
+    let restarts = supervisor.as_mut().map_or(0, |s| s.stop());
+    let _ = shutdown_tx.send(());
+    rt.block_on(async {
+        let _ = tokio::time::timeout(Duration::from_secs(2), server).await;
+    });
+    rt.shutdown_timeout(Duration::from_millis(200));
+
+    let acc: Accounting = intake.assembler.accounting.clone();
+    let summary = Summary {
+        run: cfg.run.clone(),
+        steps: learner.step,
+        steps_this_run,
+        seconds,
+        instances_per_s: (steps_this_run * cfg.batch_size as u64) as f64 / seconds.max(1e-9),
+        received: acc.received,
+        trained: acc.trained,
+        dropped_stale: acc.dropped_stale,
+        rejected: RejectReason::ALL
+            .iter()
+            .zip(acc.rejected)
+            .map(|(r, c)| (r.name().to_string(), c))
+            .collect(),
+        dropped_at_shutdown: acc.dropped_at_shutdown,
+        malformed_messages: hub.malformed.load(Ordering::Relaxed),
+        actor_restarts: restarts,
+        validation: last_val,
+        interrupted,
+        actors: intake.actors,
+        grpc_address,
+    };
+    std::fs::write(log_dir.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    Ok(summary)
+}
+
+/// Everything that arrived: the assembler with its counts, per-actor records
+/// and the gate means of the batches queued for the next step.
+struct Intake {
+    n: usize,
+    per_instance: usize,
+    assembler: Assembler,
+    actors: BTreeMap<u32, ActorRecord>,
+    p_stay: Vec<(usize, f64)>,
+}
+
+impl Intake {
+    fn receive(&mut self, hub: &Hub, inb: Inbound, version: u64) {
+        hub.took();
+        let (n, per_instance) = (self.n, self.per_instance);
+        receive(
+            inb,
+            version,
+            n,
+            per_instance,
+            &mut self.assembler,
+            &mut self.actors,
+            &mut self.p_stay,
+        );
+    }
+}
+
+/// Decodes, checks and queues one arrival, keeping every count.
+fn receive(
+    inb: Inbound,
+    version: u64,
+    n: usize,
+    per_instance: usize,
+    assembler: &mut Assembler,
+    actors: &mut BTreeMap<u32, ActorRecord>,
+    p_stay: &mut Vec<(usize, f64)>,
+) {
+    let m = &inb.batch;
+    let rec = actors.entry(m.actor_id).or_default();
+    rec.batches += 1;
+    rec.trajectories += m.rollouts.len() as u64;
+    if rec.first_batch_version.is_none() {
+        rec.first_batch_version = Some(m.weights_version);
+        rec.version_at_first_batch = Some(version);
+    }
+    let (actor, worker, p) = (m.actor_id, m.worker_id, m.mean_p_stay);
+    let offer = match batch_from_wire(m) {
+        Err(r) => {
+            assembler.count_rejected(m.rollouts.len() as u64, r.reason);
+            Offer::Rejected(r)
+        }
+        Ok(b) => {
+            let instances = b.instances.len();
+            let o = assembler.offer(b, version, n, per_instance);
+            if o == Offer::Queued && p.is_finite() {
+                p_stay.push((instances, p));
+            }
+            o
+        }
+    };
+    if let Offer::Rejected(r) = &offer {
+        rec.rejected_batches += 1;
+        eprintln!("learner: rejected a batch of actor {actor} worker {worker}: {r}");
+    }
+    if let Some(t) = inb.tally {
+        let counter = match offer {
+            Offer::Queued => &t.accepted,
+            Offer::DroppedStale { .. } => &t.dropped_stale,
+            Offer::Rejected(_) => &t.rejected,
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
+        t.processed.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+fn take_mean(v: &mut Vec<(usize, f64)>) -> Option<f64> {
+    let w: usize = v.iter().map(|x| x.0).sum();
+    let mean = (w > 0).then(|| v.iter().map(|x| x.0 as f64 * x.1).sum::<f64>() / w as f64);
+    v.clear();
+    mean
+}
+
+/// Greedy multi-start mean cost of the current weights on the validation set.
+fn validate(learner: &Learner, instances: &[common::Instance]) -> f64 {
+    let m = crate::eval::ModelOptions {
+        checkpoint: PathBuf::new(),
+        decode: Decode::Greedy,
+        augment: false,
+        seed: 0,
+        chunk: None,
+        backend: Backend::Flex,
+    };
+    let recs = crate::eval::solve_with_policy(&learner.inference_model(), instances, &m, &ProgressBar::hidden());
+    recs.iter().map(|r| r.cost).sum::<f64>() / recs.len().max(1) as f64
+}
+
+fn session_id() -> u64 {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    // Never 0: actors use 0 for "no session yet".
+    (t ^ ((std::process::id() as u64) << 40)) | 1
+}
+
+/// The live bar on a terminal; lines every checkpoint (or 30 s) otherwise.
+struct Progress {
+    bar: ProgressBar,
+    tty: bool,
+}
+
+impl Progress {
+    fn new(cfg: &ServeConfig, start_step: u64) -> Self {
+        let tty = std::io::stderr().is_terminal();
+        let bar = match (tty, cfg.max_steps) {
+            (false, _) => ProgressBar::hidden(),
+            (true, Some(m)) => ProgressBar::new(m),
+            (true, None) => ProgressBar::new_spinner(),
+        };
+        bar.set_style(
+            ProgressStyle::with_template("[{elapsed_precise}] {bar:25} {pos}/{len} {msg}").expect("template"),
+        );
+        bar.set_position(start_step);
+        Progress { bar, tty }
+    }
+
+    fn line(&self, r: &StepRecord, val: Option<f64>) -> String {
+        format!(
+            "step {} | {:.1} inst/s | cost {:.4} best {:.4} | val {} | actors {} | staleness {:.2} | rejected {} | stale {}",
+            r.stats.step,
+            r.instances_per_s,
+            r.stats.mean_cost,
+            r.stats.best_cost,
+            val.map_or("-".into(), |v| format!("{v:.4}")),
+            r.actors,
+            r.staleness,
+            r.rejected,
+            r.dropped_stale
+        )
+    }
+
+    fn step(&self, r: &StepRecord, val: Option<f64>) {
+        self.bar.set_position(r.stats.step);
+        self.bar.set_message(self.line(r, val));
+    }
+
+    fn idle(&self, a: &Assembler, actors: usize) {
+        if self.tty && self.bar.position() == 0 {
+            self.bar.set_message(format!(
+                "waiting for trajectories: {} of {} instances, {actors} actors connected",
+                a.pending_instances(),
+                a.batch_size
+            ));
+        }
+    }
+}

@@ -1,0 +1,417 @@
+//! The actor-learner system as users run it: a learner process and actor
+//! processes, over shared memory and over gRPC on 127.0.0.1, bounded in time.
+
+use common::actor_batch::RejectReason;
+use common::model::{Backend, PolicyConfig};
+use common::train::{Learner, OptimConfig, train_single_process};
+use common::{Distribution, Generator, Instance, ProblemClass};
+use proto::v1;
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+/// A small, fast model; every test's processes share it.
+const MODEL: &str = r#"{"n_layers":2,"d_model":32,"n_heads":4,"d_ff":64}"#;
+
+/// The system tests run one at a time: each one already keeps both cores busy.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn actor_bin() -> PathBuf {
+    let path = Path::new(env!("CARGO_BIN_EXE_learner")).with_file_name("actor");
+    if !path.is_file() {
+        // `cargo test -p learner` alone does not build the other package's binary.
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let ok = Command::new(cargo).args(["build", "-p", "actor"]).status().unwrap();
+        assert!(ok.success() && path.is_file(), "cannot build the actor binary");
+    }
+    path
+}
+
+/// A child process whose stderr lines are collected, killed if dropped.
+struct Proc {
+    child: Child,
+    lines: mpsc::Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl Proc {
+    fn start(bin: &Path, args: &[String]) -> Proc {
+        let mut child = Command::new(bin)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (tx, rx) = mpsc::channel();
+        let err = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                let _ = tx.send(line);
+            }
+        });
+        Proc {
+            child,
+            lines: rx,
+            seen: Vec::new(),
+        }
+    }
+
+    /// Waits for a line containing `needle`.
+    fn wait_for(&mut self, needle: &str, timeout: Duration) -> String {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Ok(l) = self.lines.recv_timeout(Duration::from_millis(100)) {
+                self.seen.push(l.clone());
+                if l.contains(needle) {
+                    return l;
+                }
+            }
+        }
+        panic!("no `{needle}` within {timeout:?}; output:\n{}", self.seen.join("\n"));
+    }
+
+    /// Waits for the exit (killing the process past the timeout) and returns
+    /// success and all output.
+    fn finish(&mut self, timeout: Duration) -> (bool, String) {
+        let end = Instant::now() + timeout;
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break Some(s);
+            }
+            if Instant::now() > end {
+                let _ = self.child.kill();
+                break None;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        std::thread::sleep(Duration::from_millis(100));
+        self.seen.extend(self.lines.try_iter());
+        let text = self.seen.join("\n");
+        (status.is_some_and(|s| s.success()), text)
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn learner_args(dir: &Path, run: &str, extra: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> = [
+        "--problem",
+        "pdp10-cluster",
+        "--run",
+        run,
+        "--log-dir",
+        dir.to_str().unwrap(),
+        "--port",
+        "0",
+        "--bind",
+        "127.0.0.1",
+        "--model",
+        MODEL,
+        "--lr",
+        "1e-3",
+        "--batch-size",
+        "32",
+        "--actor-batch",
+        "8",
+        "--checkpoint-every",
+        "1000",
+    ]
+    .chunks(2)
+    .filter(|kv| !extra.contains(&kv[0]))
+    .flatten()
+    .map(|s| s.to_string())
+    .collect();
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a
+}
+
+fn learner(dir: &Path, run: &str, extra: &[&str]) -> Proc {
+    Proc::start(Path::new(env!("CARGO_BIN_EXE_learner")), &learner_args(dir, run, extra))
+}
+
+fn actor(args: &[&str]) -> Proc {
+    let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    Proc::start(&actor_bin(), &args)
+}
+
+/// The gRPC URL the learner printed.
+fn grpc_url(l: &mut Proc) -> String {
+    let line = l.wait_for("gRPC on ", Duration::from_secs(60));
+    let addr = line
+        .split("gRPC on ")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap();
+    format!("http://{addr}")
+}
+
+fn summary(dir: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+fn metrics(dir: &Path) -> Vec<Value> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn u(v: &Value, k: &str) -> u64 {
+    v[k].as_u64().unwrap_or_else(|| panic!("{k} in {v}"))
+}
+
+/// Every trajectory received is accounted for; none was rejected; both
+/// actors delivered; the cost fell.
+fn check_honest_run(dir: &Path, steps: u64, actor_ids: &[&str]) {
+    let s = summary(dir);
+    assert_eq!(u(&s, "steps"), steps, "{s}");
+    let rejected: u64 = s["rejected"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(rejected, 0, "{s}");
+    assert_eq!(
+        u(&s, "received"),
+        u(&s, "trained") + u(&s, "dropped_stale") + u(&s, "dropped_at_shutdown"),
+        "{s}"
+    );
+    assert_eq!(u(&s, "trained"), steps * 32 * 5, "{s}");
+    for id in actor_ids {
+        assert!(s["actors"][id]["batches"].as_u64().unwrap_or(0) > 0, "actor {id}: {s}");
+    }
+    let m = metrics(dir);
+    assert_eq!(m.len() as u64, steps);
+    let version: Vec<u64> = m.iter().map(|r| u(r, "version")).collect();
+    assert_eq!(version, (1..=steps).collect::<Vec<_>>());
+    let cost = |r: &[Value]| r.iter().map(|x| x["mean_cost"].as_f64().unwrap()).sum::<f64>() / r.len() as f64;
+    let (first, last) = (cost(&m[..4]), cost(&m[m.len() - 4..]));
+    assert!(last < first, "training cost did not fall: {first:.3} -> {last:.3}");
+}
+
+/// A learner and two actor processes, 20 steps: one actor chooses its id,
+/// the other gets the first assigned one (1000).
+fn two_actors(transport: &str) {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-{transport}-{}", std::process::id());
+    let mut l = learner(dir.path(), &run, &["--max-steps", "20", "--max-staleness", "4"]);
+    let url = grpc_url(&mut l);
+    let mut base = vec!["--run", &run, "--workers", "1"];
+    if transport == "grpc" {
+        base.extend(["--learner", &url]);
+    }
+    let mut a0 = actor(&[&base[..], &["--id", "0"]].concat());
+    let mut a1 = actor(&base);
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "learner failed:\n{text}");
+    for a in [&mut a0, &mut a1] {
+        let (ok, text) = a.finish(Duration::from_secs(20));
+        assert!(
+            ok && text.contains("the run is finished"),
+            "actor did not exit cleanly:\n{text}"
+        );
+    }
+    check_honest_run(dir.path(), 20, &["0", "1000"]);
+}
+
+#[test]
+fn learner_and_two_actor_processes_train_over_shared_memory() {
+    two_actors("ipc");
+}
+
+#[test]
+fn learner_and_two_actor_processes_train_over_grpc() {
+    two_actors("grpc");
+}
+
+/// One honest-looking batch of `count` pdp10 instances: tours that visit all
+/// pickups, then all deliveries, with their true costs.
+fn batch(run: &str, count: usize) -> (Vec<Instance>, v1::TrajectoryBatch) {
+    let insts: Vec<Instance> = Generator::new(ProblemClass::new(5, Distribution::Cluster), 99)
+        .take(count)
+        .collect();
+    let tour: Vec<usize> = (1..=10).collect();
+    let rollouts = insts
+        .iter()
+        .flat_map(|i| {
+            let cost = common::tour::tour_cost(i, &tour);
+            (0..5).map(move |_| v1::Rollout {
+                actions: (1..=10).collect(),
+                behaviour_log_prob: -3.0,
+                cost,
+            })
+        })
+        .collect();
+    let msg = v1::TrajectoryBatch {
+        protocol_version: proto::PROTOCOL_VERSION,
+        run: run.into(),
+        actor_id: 77,
+        worker_id: 0,
+        sequence: 0,
+        weights_version: 0,
+        rollouts_per_instance: 5,
+        instances: insts
+            .iter()
+            .map(|i| v1::Instance {
+                name: i.name.clone(),
+                coords: i.coords().iter().flatten().copied().collect(),
+            })
+            .collect(),
+        rollouts,
+        mean_p_stay: 0.5,
+    };
+    (insts, msg)
+}
+
+#[test]
+fn a_dishonest_actor_is_rejected_per_reason_and_training_goes_on() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-bad-{}", std::process::id());
+    let mut l = learner(dir.path(), &run, &["--max-steps", "8", "--max-staleness", "100"]);
+    let url = grpc_url(&mut l);
+    let (_, good) = batch(&run, 2);
+    let mut bad = Vec::new();
+    let mut m = good.clone();
+    m.rollouts[3].actions.swap(0, 5); // delivery 6 before pickup 1
+    bad.push((RejectReason::InfeasibleTour, m));
+    let mut m = good.clone();
+    m.rollouts[7].cost += 0.5;
+    bad.push((RejectReason::WrongCost, m));
+    let mut m = good.clone();
+    m.instances[1].coords[4] = f32::NAN;
+    bad.push((RejectReason::NonFinite, m));
+    let mut m = good.clone();
+    m.rollouts.pop();
+    bad.push((RejectReason::WrongSize, m));
+    let sent: Vec<v1::TrajectoryBatch> = bad.iter().map(|b| b.1.clone()).chain([good.clone()]).collect();
+    let push = tokio::runtime::Runtime::new().unwrap().block_on(async move {
+        let mut c = v1::learner_client::LearnerClient::connect(url.clone()).await.unwrap();
+        c.push_trajectories(tokio_stream(sent)).await.unwrap().into_inner()
+    });
+    assert_eq!((push.batches_rejected, push.batches_accepted), (4, 1), "{push:?}");
+    // The honest actor joins after the dishonest one was refused.
+    let url = grpc_url_again(&l);
+    let mut a = actor(&["--learner", &url, "--run", &run, "--workers", "1"]);
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "learner failed:\n{text}");
+    assert!(text.contains("rejected a batch of actor 77"), "{text}");
+    let _ = a.finish(Duration::from_secs(20));
+    let s = summary(dir.path());
+    assert_eq!(u(&s, "steps"), 8, "{s}");
+    for (reason, m) in &bad {
+        assert_eq!(
+            s["rejected"][reason.name()].as_u64(),
+            Some(m.rollouts.len() as u64),
+            "{reason:?}: {s}"
+        );
+    }
+    assert_eq!(s["actors"]["77"]["rejected_batches"].as_u64(), Some(4), "{s}");
+    assert_eq!(s["actors"]["1000"]["rejected_batches"].as_u64(), Some(0), "{s}");
+}
+
+/// A stream of the given messages for a client-streaming call.
+fn tokio_stream(v: Vec<v1::TrajectoryBatch>) -> impl tonic::IntoStreamingRequest<Message = v1::TrajectoryBatch> {
+    tokio_stream::iter(v)
+}
+
+fn grpc_url_again(l: &Proc) -> String {
+    let line = l.seen.iter().find(|x| x.contains("gRPC on ")).unwrap();
+    let addr = line
+        .split("gRPC on ")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap();
+    format!("http://{addr}")
+}
+
+#[test]
+fn a_late_joining_actor_gets_the_current_weights_before_its_first_batch() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-late-{}", std::process::id());
+    let mut l = learner(dir.path(), &run, &["--max-steps", "14", "--max-staleness", "100"]);
+    l.wait_for("gRPC on", Duration::from_secs(60));
+    let _a0 = actor(&["--run", &run, "--workers", "1", "--id", "0"]);
+    let end = Instant::now() + Duration::from_secs(180);
+    while metrics(dir.path()).len() < 5 {
+        assert!(Instant::now() < end, "the first actor trained nothing");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let joined_at = metrics(dir.path()).len() as u64;
+    let mut a1 = actor(&["--run", &run, "--workers", "1", "--id", "1"]);
+    let line = a1.wait_for("weights version", Duration::from_secs(60));
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "learner failed:\n{text}");
+    let s = summary(dir.path());
+    let first = s["actors"]["1"]["first_batch_version"].as_u64();
+    assert!(
+        first.is_some_and(|v| v >= joined_at),
+        "joined at version {joined_at}, first batch {first:?} ({line}): {s}"
+    );
+}
+
+#[test]
+fn synchronous_training_matches_the_single_process_trainer() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-sync-{}", std::process::id());
+    let steps = 5;
+    let mut l = learner(
+        dir.path(),
+        &run,
+        &[
+            "--max-steps",
+            "5",
+            "--max-staleness",
+            "0",
+            "--batch-size",
+            "16",
+            "--actor-batch",
+            "16",
+            "--seed",
+            "7",
+        ],
+    );
+    l.wait_for("gRPC on", Duration::from_secs(60));
+    let mut a = actor(&["--run", &run, "--workers", "1", "--id", "0"]);
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "learner failed:\n{text}");
+    let _ = a.finish(Duration::from_secs(20));
+    let system: Vec<f64> = metrics(dir.path())
+        .iter()
+        .map(|r| r["loss"].as_f64().unwrap())
+        .collect();
+
+    let cfg: PolicyConfig = serde_json::from_str(MODEL).unwrap();
+    let optim = OptimConfig {
+        lr: 1e-3,
+        ..OptimConfig::default()
+    };
+    let mut reference = Learner::new(&cfg, optim, 7, &Backend::Flex.device().unwrap());
+    let mut single = Vec::new();
+    train_single_process(&mut reference, "pdp10-cluster".parse().unwrap(), 16, steps, |s| {
+        single.push(s.loss)
+    });
+    assert_eq!(system.len(), single.len(), "{system:?} vs {single:?}");
+    for (k, (a, b)) in system.iter().zip(&single).enumerate() {
+        assert!((a - b).abs() < 1e-5, "step {k}: system {a} vs single process {b}");
+    }
+}
