@@ -136,7 +136,9 @@ pub fn run(opts: &ActorOptions, stop: Arc<AtomicBool>) -> Result<ActorReport> {
 fn worker(link: &Link, w: u32, stop: &AtomicBool, batches: &AtomicU64, rollouts: &AtomicU64) {
     let mut held = None;
     let (mut k, mut sequence) = (0u64, 0u64);
-    while let Some(snap) = link.wait_ready(stop) {
+    loop {
+        let Some(permit) = link.reserve(stop) else { break };
+        let Some(snap) = link.wait_ready(stop) else { break };
         if held != Some((snap.session, snap.version)) {
             held = Some((snap.session, snap.version));
             k = 0;
@@ -159,9 +161,7 @@ fn worker(link: &Link, w: u32, stop: &AtomicBool, batches: &AtomicU64, rollouts:
         let n = batch.trajectories() as u64;
         let msg = batch_to_wire(&batch, &c.run, sequence, p_stay.unwrap_or(f64::NAN));
         sequence += 1;
-        if !link.send(msg, stop) {
-            break;
-        }
+        permit.send(msg);
         batches.fetch_add(1, Ordering::Relaxed);
         rollouts.fetch_add(n, Ordering::Relaxed);
     }

@@ -115,8 +115,10 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         nonce: 0,
     };
     let first = weights_message(learner.step, learner.weights()?, session, false);
-    // Two training batches' worth of actor batches may wait in the inbox.
-    let max_queued = (2 * cfg.batch_size).div_ceil(cfg.actor_batch).max(4);
+    // One training batch's worth of actor batches may wait in the inbox:
+    // with more in flight, trajectories age past --max-staleness in queues
+    // and the actors' work is thrown away.
+    let max_queued = cfg.batch_size.div_ceil(cfg.actor_batch).max(2);
     let (hub, inbox) = Hub::new(run_config, first, FIRST_ASSIGNED_ID, max_queued);
 
     // Transports: gRPC on a small runtime, shared memory on its own thread.

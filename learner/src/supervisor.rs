@@ -122,6 +122,7 @@ fn supervise(n: usize, spawn: impl Fn(usize) -> std::io::Result<Child>, stop: &A
             if slot.child.is_none() && slot.due <= Instant::now() {
                 match spawn(k) {
                     Ok(c) => {
+                        eprintln!("learner: started actor {k} (pid {})", c.id());
                         slot.child = Some(c);
                         slot.started = Instant::now();
                         // Not due again until it exits.

@@ -415,3 +415,103 @@ fn synchronous_training_matches_the_single_process_trainer() {
         assert!((a - b).abs() < 1e-5, "step {k}: system {a} vs single process {b}");
     }
 }
+
+fn signal(pid: u32, sig: &str) {
+    let ok = Command::new("kill").args([sig, &pid.to_string()]).status().unwrap();
+    assert!(ok.success(), "kill {sig} {pid}");
+}
+
+fn wait_steps(dir: &Path, at_least: usize) {
+    let end = Instant::now() + Duration::from_secs(180);
+    while metrics(dir).len() < at_least {
+        assert!(Instant::now() < end, "training stalled before {at_least} steps");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn pid_in(line: &str) -> u32 {
+    line.split("pid ")
+        .nth(1)
+        .unwrap()
+        .trim_end_matches(')')
+        .parse()
+        .unwrap()
+}
+
+#[test]
+fn supervised_actors_restart_sigterm_checkpoints_and_resume_continues() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-sup-{}", std::process::id());
+    let _ = actor_bin();
+    let mut l = learner(dir.path(), &run, &["--actors", "1", "--max-steps", "100000"]);
+    let first = pid_in(&l.wait_for("started actor 0", Duration::from_secs(60)));
+    wait_steps(dir.path(), 3);
+    signal(first, "-KILL");
+    l.wait_for("restarting", Duration::from_secs(30));
+    let second = pid_in(&l.wait_for("started actor 0", Duration::from_secs(30)));
+    assert_ne!(first, second);
+    let before = metrics(dir.path()).len();
+    wait_steps(dir.path(), before + 3);
+    signal(l.child.id(), "-TERM");
+    let (ok, text) = l.finish(Duration::from_secs(60));
+    assert!(ok, "learner failed after SIGTERM:\n{text}");
+    let s = summary(dir.path());
+    assert_eq!(s["interrupted"].as_bool(), Some(true), "{s}");
+    assert!(u(&s, "actor_restarts") >= 1, "{s}");
+    let steps = u(&s, "steps");
+    let state: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("checkpoint/state.json")).unwrap()).unwrap();
+    assert_eq!(u(&state, "step"), steps, "the checkpoint is the last step");
+    // The supervised actor went with the learner.
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        !Path::new(&format!("/proc/{second}")).exists(),
+        "actor {second} outlived the learner"
+    );
+
+    let target = (steps + 3).to_string();
+    let mut l = learner(dir.path(), &run, &["--actors", "1", "--resume", "--max-steps", &target]);
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "resumed learner failed:\n{text}");
+    assert!(text.contains("resumed"), "{text}");
+    let m = metrics(dir.path());
+    let resumed: Vec<u64> = m
+        .iter()
+        .map(|r| r["step"].as_u64().unwrap())
+        .filter(|&x| x > steps)
+        .collect();
+    assert_eq!(
+        resumed,
+        vec![steps + 1, steps + 2, steps + 3],
+        "steps continue from the checkpoint"
+    );
+    assert_eq!(u(&summary(dir.path()), "steps"), steps + 3);
+}
+
+#[test]
+fn an_actor_waits_for_a_restarted_learner_and_joins_it() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-again-{}", std::process::id());
+    let mut l = learner(dir.path(), &run, &["--max-steps", "100000", "--checkpoint-every", "2"]);
+    l.wait_for("gRPC on", Duration::from_secs(60));
+    let mut a = actor(&["--run", &run, "--workers", "1", "--id", "0"]);
+    wait_steps(dir.path(), 4);
+    signal(l.child.id(), "-KILL");
+    let _ = l.finish(Duration::from_secs(10));
+    std::thread::sleep(Duration::from_millis(500));
+    let state: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("checkpoint/state.json")).unwrap()).unwrap();
+    let target = (u(&state, "step") + 4).to_string();
+    let mut l = learner(dir.path(), &run, &["--resume", "--max-steps", &target]);
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "the second learner failed:\n{text}");
+    let (ok, text) = a.finish(Duration::from_secs(20));
+    assert!(
+        ok && text.contains("the run is finished"),
+        "the actor did not follow:\n{text}"
+    );
+    let s = summary(dir.path());
+    assert!(s["actors"]["0"]["batches"].as_u64().unwrap_or(0) > 0, "{s}");
+}

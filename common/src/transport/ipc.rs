@@ -105,7 +105,8 @@ fn services(run: &str) -> Result<Services, IpcError> {
             })
     };
     Ok(Services {
-        to_learner: open("to-learner", 4 * MAX_LOCAL_ACTORS, 2, 4, 0, false)?,
+        // One waiting batch per actor: deeper buffers only age trajectories.
+        to_learner: open("to-learner", 4 * MAX_LOCAL_ACTORS, 2, 1, 0, false)?,
         config: open("config", 2, MAX_LOCAL_ACTORS, 8, 0, true)?,
         weights: open("weights", 2, MAX_LOCAL_ACTORS, 1, 1, true)?,
         node,

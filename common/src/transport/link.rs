@@ -159,21 +159,34 @@ impl Link {
         }
     }
 
-    /// Queues a batch for the transport, waiting while the queue is full;
-    /// false if the actor stopped meanwhile.
-    pub fn send(&self, mut batch: v1::TrajectoryBatch, stop: &AtomicBool) -> bool {
+    /// Waits for room in the queue; None if the actor stopped meanwhile.
+    /// Workers reserve before they generate, so a batch starts from the
+    /// newest weights at the moment the learner can take it, instead of
+    /// waiting, finished and ageing, for a slot.
+    pub fn reserve(&self, stop: &AtomicBool) -> Option<mpsc::Permit<'_, v1::TrajectoryBatch>> {
         loop {
-            match self.outgoing.try_send(batch) {
-                Ok(()) => return true,
-                Err(mpsc::error::TrySendError::Closed(_)) => return false,
-                Err(mpsc::error::TrySendError::Full(b)) => {
+            match self.outgoing.try_reserve() {
+                Ok(p) => return Some(p),
+                Err(mpsc::error::TrySendError::Closed(())) => return None,
+                Err(mpsc::error::TrySendError::Full(())) => {
                     if stop.load(Ordering::Relaxed) || self.is_finished() {
-                        return false;
+                        return None;
                     }
-                    batch = b;
-                    std::thread::sleep(Duration::from_millis(20));
+                    std::thread::sleep(Duration::from_millis(5));
                 }
             }
+        }
+    }
+
+    /// Queues a batch for the transport, waiting while the queue is full;
+    /// false if the actor stopped meanwhile.
+    pub fn send(&self, batch: v1::TrajectoryBatch, stop: &AtomicBool) -> bool {
+        match self.reserve(stop) {
+            Some(p) => {
+                p.send(batch);
+                true
+            }
+            None => false,
         }
     }
 }
