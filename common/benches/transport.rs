@@ -123,7 +123,11 @@ fn main() {
             .collect();
         let n = 20 * rounds;
         let sender = {
-            let (link, msg) = (link.clone(), msg.clone());
+            let link = link.clone();
+            let msg = v1::TrajectoryBatch {
+                run: run.clone(),
+                ..msg.clone()
+            };
             std::thread::spawn(move || {
                 let never = AtomicBool::new(false);
                 for _ in 0..n {

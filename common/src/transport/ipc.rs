@@ -52,6 +52,8 @@ fn err(what: impl Into<String>, e: impl std::fmt::Debug) -> IpcError {
 }
 
 type Factory = PortFactory<ipc::Service, [u8], ()>;
+type Events = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
 type Pub = Publisher<ipc::Service, [u8], ()>;
 type Sub = Subscriber<ipc::Service, [u8], ()>;
 
@@ -77,6 +79,8 @@ struct Services {
     to_learner: Factory,
     config: Factory,
     weights: Factory,
+    /// Actors ring the learner after sending, so it wakes at once.
+    learner_bell: Events,
 }
 
 fn services(run: &str) -> Result<Services, IpcError> {
@@ -104,7 +108,19 @@ fn services(run: &str) -> Result<Services, IpcError> {
                 )
             })
     };
+    let bell = |topic: &str, notifiers: usize, listeners: usize| {
+        let name = format!("caadrl/{run}/{topic}");
+        let service_name = ServiceName::new(&name).map_err(|e| err(&name, e))?;
+        node.service_builder(&service_name)
+            .event()
+            .max_notifiers(notifiers)
+            .max_listeners(listeners)
+            .max_nodes(4 * MAX_LOCAL_ACTORS)
+            .open_or_create()
+            .map_err(|e| err(&name, e))
+    };
     Ok(Services {
+        learner_bell: bell("learner-bell", 4 * MAX_LOCAL_ACTORS, 2)?,
         // One waiting batch per actor: deeper buffers only age trajectories.
         to_learner: open("to-learner", 4 * MAX_LOCAL_ACTORS, 2, 1, 0, false)?,
         config: open("config", 2, MAX_LOCAL_ACTORS, 8, 0, true)?,
@@ -125,6 +141,11 @@ fn publisher(f: &Factory, what: &str, initial: usize) -> Result<Pub, IpcError> {
 
 fn subscriber(f: &Factory, what: &str) -> Result<Sub, IpcError> {
     f.subscriber_builder().create().map_err(|e| err(what, e))
+}
+
+/// Sleeps until the bell rings or `timeout` passes.
+fn wait(l: &Listener, timeout: Duration) {
+    let _ = l.timed_wait(|_| {}, timeout);
 }
 
 /// Sends one message; returns how many subscribers got it.
@@ -185,9 +206,14 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
             publisher(&s.config, "config publisher", 4096)?,
             publisher(&s.weights, "weights publisher", size + 64)?,
         );
-        Ok((s, ports))
+        let bell = s
+            .learner_bell
+            .listener_builder()
+            .create()
+            .map_err(|x| err("listener", x))?;
+        Ok((s, ports, bell))
     };
-    spawn("ipc-learner", setup, move |(s, (inbox, config, weights))| {
+    spawn("ipc-learner", setup, move |(s, (inbox, config, weights), bell)| {
         let mut watch = hub.watch_weights();
         watch.mark_changed();
         let mut finished_at: Option<Instant> = None;
@@ -253,7 +279,7 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
                 last_cleanup = Instant::now();
             }
             if !busy {
-                std::thread::sleep(Duration::from_millis(2));
+                wait(&bell, Duration::from_millis(5));
             }
         }
     })
@@ -285,13 +311,18 @@ pub fn connect_actor(
             subscriber(&s.config, "config subscriber")?,
             subscriber(&s.weights, "weights subscriber")?,
         );
-        Ok((s, ports))
+        let ring = s
+            .learner_bell
+            .notifier_builder()
+            .create()
+            .map_err(|x| err("notifier", x))?;
+        Ok((s, ports, ring))
     };
     let nonce = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(1, |d| d.as_nanos() as u64)
         ^ ((std::process::id() as u64) << 32);
-    spawn("ipc-actor", setup, move |(s, (to_learner, config, weights))| {
+    spawn("ipc-actor", setup, move |(s, (to_learner, config, weights), ring)| {
         let mut id = actor_id;
         let mut last_hello: Option<Instant> = None;
         let mut last_cleanup = Instant::now();
@@ -315,6 +346,7 @@ pub fn connect_actor(
                     weights_version: held.map_or(u64::MAX, |h| h.1),
                 };
                 let _ = send(&to_learner, HELLO, &h.encode_to_vec());
+                let _ = ring.notify();
                 last_hello = Some(Instant::now());
             }
             let mut busy = drain(
@@ -357,9 +389,10 @@ pub fn connect_actor(
                     Ok(n) if n > 0 => {
                         pending = None;
                         busy = true;
+                        let _ = ring.notify();
                     }
                     // Nobody took it (no learner, or its buffer is full): keep it.
-                    Ok(_) => retry_at = Instant::now() + Duration::from_millis(50),
+                    Ok(_) => retry_at = Instant::now() + Duration::from_millis(1),
                     Err(e) => {
                         eprintln!("actor: {e}");
                         retry_at = Instant::now() + Duration::from_millis(500);
@@ -371,7 +404,9 @@ pub fn connect_actor(
                 last_cleanup = Instant::now();
             }
             if !busy {
-                std::thread::sleep(Duration::from_millis(2));
+                // Polled, not rung: the workers' queue is not an iceoryx2
+                // port, and a listener's timed wait sleeps several ms at least.
+                std::thread::sleep(Duration::from_micros(500));
             }
         }
     })

@@ -172,7 +172,8 @@ impl Link {
                     if stop.load(Ordering::Relaxed) || self.is_finished() {
                         return None;
                     }
-                    std::thread::sleep(Duration::from_millis(5));
+                    // Polled, not awaited: workers are plain threads; the wait is short.
+                    std::thread::sleep(Duration::from_micros(500));
                 }
             }
         }
