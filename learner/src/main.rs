@@ -196,8 +196,16 @@ fn serve(args: &learner::config::ServeArgs) -> Result<()> {
     let s = learner::server::serve(&cfg, stop)?;
     let rejected: u64 = s.rejected.values().sum();
     eprintln!(
-        "learner: {} steps, {:.1} instances/s; trajectories received {}, trained {}, stale {}, rejected {rejected},          dropped at shutdown {}",
-        s.steps, s.instances_per_s, s.received, s.trained, s.dropped_stale, s.dropped_at_shutdown
+        "learner: {} steps ({:.3} steps/s, {:.1} instances/s trained, {:.0} rollouts/s received); \
+         trajectories received {}, trained {}, stale {}, rejected {rejected}, dropped at shutdown {}",
+        s.steps,
+        s.steps_per_s,
+        s.instances_per_s,
+        s.rollouts_received_per_s,
+        s.received,
+        s.trained,
+        s.dropped_stale,
+        s.dropped_at_shutdown
     );
     Ok(())
 }

@@ -60,7 +60,11 @@ pub struct Summary {
     pub steps: u64,
     pub steps_this_run: u64,
     pub seconds: f64,
+    /// Instances trained on per second.
     pub instances_per_s: f64,
+    pub steps_per_s: f64,
+    /// Rollouts (trajectories) that reached the learner per second, whatever became of them.
+    pub rollouts_received_per_s: f64,
     pub received: u64,
     pub trained: u64,
     pub dropped_stale: u64,
@@ -265,6 +269,8 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         steps_this_run,
         seconds,
         instances_per_s: (steps_this_run * cfg.batch_size as u64) as f64 / seconds.max(1e-9),
+        steps_per_s: steps_this_run as f64 / seconds.max(1e-9),
+        rollouts_received_per_s: acc.received as f64 / seconds.max(1e-9),
         received: acc.received,
         trained: acc.trained,
         dropped_stale: acc.dropped_stale,

@@ -300,10 +300,25 @@ fn a_dishonest_actor_is_rejected_per_reason_and_training_goes_on() {
     m.rollouts.pop();
     bad.push((RejectReason::WrongSize, m));
     let sent: Vec<v1::TrajectoryBatch> = bad.iter().map(|b| b.1.clone()).chain([good.clone()]).collect();
-    let push = tokio::runtime::Runtime::new().unwrap().block_on(async move {
+    let (push, health) = tokio::runtime::Runtime::new().unwrap().block_on(async move {
         let mut c = v1::learner_client::LearnerClient::connect(url.clone()).await.unwrap();
-        c.push_trajectories(tokio_stream(sent)).await.unwrap().into_inner()
+        let push = c.push_trajectories(tokio_stream(sent)).await.unwrap().into_inner();
+        // The standard health service answers for the learner service.
+        let channel = tonic::transport::Endpoint::from_shared(url)
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let mut h = tonic_health::pb::health_client::HealthClient::new(channel);
+        let request = tonic_health::pb::HealthCheckRequest {
+            service: "caadrl.v1.Learner".into(),
+        };
+        (push, h.check(request).await.unwrap().into_inner().status)
     });
+    assert_eq!(
+        health,
+        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+    );
     assert_eq!((push.batches_rejected, push.batches_accepted), (4, 1), "{push:?}");
     // The honest actor joins after the dishonest one was refused.
     let url = grpc_url_again(&l);
