@@ -55,6 +55,9 @@ pub fn run(opts: &ActorOptions, stop: Arc<AtomicBool>) -> Result<ActorReport> {
     if opts.workers == 0 {
         bail!("--workers must be at least 1");
     }
+    if let Some(url) = &opts.learner {
+        check_url(url)?;
+    }
     let (link, outgoing) = Link::new(Backend::Flex);
     let transport: std::thread::JoinHandle<Result<()>> = match &opts.learner {
         None => {
@@ -129,6 +132,23 @@ pub fn run(opts: &ActorOptions, stop: Arc<AtomicBool>) -> Result<ActorReport> {
     };
     transport_result?;
     Ok(report)
+}
+
+/// `--learner` must name a host and port: a typo should fail here, not
+/// retry forever.
+fn check_url(url: &str) -> Result<()> {
+    let rest = url
+        .strip_prefix("http://")
+        .or_else(|| url.strip_prefix("https://"))
+        .unwrap_or("");
+    let hostport = rest.split('/').next().unwrap_or("");
+    let ok = hostport
+        .rsplit_once(':')
+        .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
+    if !ok {
+        bail!("--learner `{url}`: expected http://HOST:PORT, e.g. http://10.0.0.5:50051");
+    }
+    Ok(())
 }
 
 /// One worker: batch k under the weights held (k restarts at 0 with each

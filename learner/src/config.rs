@@ -23,7 +23,11 @@ pub struct ServeConfig {
     /// Stop after this many learner steps (counted across resumes).
     pub max_steps: Option<u64>,
     /// Stop after this many seconds of this invocation.
-    pub max_time_s: Option<f64>,
+    pub max_time: Option<f64>,
+    /// Stop after this many epochs of `epoch_size` trained instances (counted across resumes).
+    pub max_epochs: Option<f64>,
+    /// Instances per epoch (POMO's: 100 000).
+    pub epoch_size: usize,
     /// Train on trajectories at most this many versions old (0: synchronous).
     pub max_staleness: u64,
     /// Seeds the weights and every actor's instance and sampling streams.
@@ -59,7 +63,9 @@ impl Default for ServeConfig {
             batch_size: 512,
             actor_batch: 32,
             max_steps: None,
-            max_time_s: None,
+            max_time: None,
+            max_epochs: None,
+            epoch_size: 100_000,
             max_staleness: 2,
             seed: 1,
             model: PolicyConfig::default(),
@@ -105,6 +111,12 @@ pub struct ServeArgs {
     /// Stop after this many seconds. [default: none]
     #[arg(long, value_name = "SECONDS")]
     pub max_time: Option<f64>,
+    /// Stop after this many epochs of --epoch-size trained instances, counted across resumes. [default: none]
+    #[arg(long)]
+    pub max_epochs: Option<f64>,
+    /// Instances per epoch. [default: 100000]
+    #[arg(long)]
+    pub epoch_size: Option<usize>,
     /// Drop trajectories more than this many weight versions old; 0 trains
     /// strictly on-policy (the learner waits for a full batch of the current
     /// version). [default: 2]
@@ -166,7 +178,13 @@ impl ServeArgs {
             c.max_steps = self.max_steps;
         }
         if self.max_time.is_some() {
-            c.max_time_s = self.max_time;
+            c.max_time = self.max_time;
+        }
+        if self.max_epochs.is_some() {
+            c.max_epochs = self.max_epochs;
+        }
+        if let Some(e) = self.epoch_size {
+            c.epoch_size = e;
         }
         if self.log_dir.is_some() {
             c.log_dir = self.log_dir.clone();
@@ -203,6 +221,7 @@ impl ServeConfig {
             ("batch_size", self.batch_size),
             ("actor_batch", self.actor_batch),
             ("workers_per_actor", self.workers_per_actor),
+            ("epoch_size", self.epoch_size),
         ] {
             if v == 0 {
                 bail!("{name} must be at least 1");
@@ -217,8 +236,11 @@ impl ServeConfig {
         if self.optim.lr <= 0.0 || !self.optim.lr.is_finite() {
             bail!("optim.lr must be a positive number, not {}", self.optim.lr);
         }
-        if self.max_time_s.is_some_and(|t| t <= 0.0 || t.is_nan()) {
+        if self.max_time.is_some_and(|t| t <= 0.0 || t.is_nan()) {
             bail!("max_time must be a positive number of seconds");
+        }
+        if self.max_epochs.is_some_and(|t| t <= 0.0 || t.is_nan()) {
+            bail!("max_epochs must be a positive number");
         }
         if let Some(v) = &self.validate
             && !v.is_file()

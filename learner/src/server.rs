@@ -173,7 +173,10 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
 
     let budget_left = |learner: &Learner| {
         cfg.max_steps.is_none_or(|m| learner.step < m)
-            && cfg.max_time_s.is_none_or(|t| start.elapsed().as_secs_f64() < t)
+            && cfg.max_time.is_none_or(|t| start.elapsed().as_secs_f64() < t)
+            && cfg
+                .max_epochs
+                .is_none_or(|e| ((learner.step * cfg.batch_size as u64) as f64) < e * cfg.epoch_size as f64)
     };
     let mut step_started = Instant::now();
     while budget_left(&learner) && !stop.load(Ordering::Relaxed) {
