@@ -16,6 +16,7 @@ pub mod instance;
 pub mod model;
 pub mod rng;
 pub mod rollout;
+pub mod runlog;
 pub mod solver;
 pub mod tour;
 pub mod train;

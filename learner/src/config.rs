@@ -53,6 +53,9 @@ pub struct ServeConfig {
     pub eval_every: u64,
     /// Continue from LOG_DIR/checkpoint.
     pub resume: bool,
+    /// Share of learner steps whose trained trajectories go to the MCAP log
+    /// (1: all, which `learner replay --retrain` needs; 0: none).
+    pub episode_sampling: f64,
 }
 
 impl Default for ServeConfig {
@@ -80,6 +83,7 @@ impl Default for ServeConfig {
             validate: None,
             eval_every: 0,
             resume: false,
+            episode_sampling: 1.0,
         }
     }
 }
@@ -158,6 +162,10 @@ pub struct ServeArgs {
     /// Steps between validations (0: only at the end). [default: 0]
     #[arg(long)]
     pub eval_every: Option<u64>,
+    /// Share of steps whose trained trajectories go to the MCAP log, 0 to 1
+    /// (1 keeps all, which `learner replay --retrain` needs). [default: 1]
+    #[arg(long, value_name = "RATE")]
+    pub episode_sampling: Option<f64>,
 }
 
 impl ServeArgs {
@@ -194,6 +202,9 @@ impl ServeArgs {
         }
         if self.validate.is_some() {
             c.validate = self.validate.clone();
+        }
+        if let Some(r) = self.episode_sampling {
+            c.episode_sampling = r;
         }
         if let Some(lr) = self.lr {
             c.optim.lr = lr;
@@ -238,6 +249,12 @@ impl ServeConfig {
         }
         if self.max_time.is_some_and(|t| t <= 0.0 || t.is_nan()) {
             bail!("max_time must be a positive number of seconds");
+        }
+        if !(0.0..=1.0).contains(&self.episode_sampling) {
+            bail!(
+                "episode_sampling must be between 0 and 1, not {}",
+                self.episode_sampling
+            );
         }
         if self.max_epochs.is_some_and(|t| t <= 0.0 || t.is_nan()) {
             bail!("max_epochs must be a positive number");

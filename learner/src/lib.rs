@@ -6,5 +6,6 @@ pub mod config;
 pub mod eval;
 pub mod generate;
 pub mod local_train;
+pub mod replay;
 pub mod server;
 pub mod supervisor;

@@ -101,6 +101,12 @@ enum Command {
     /// Writes a checkpoint to --out every --checkpoint-every steps and at the
     /// end; --resume continues from the checkpoint in --out.
     Train(learner::local_train::LocalTrain),
+    /// Read a run's MCAP log: the run at a glance, CSV, or a retraining that
+    /// reproduces its losses from the logged episodes.
+    ///
+    /// A log cut short (the learner was killed) is read up to its last
+    /// complete chunk, and the summary says so.
+    Replay(learner::replay::ReplayOptions),
     /// Write instances drawn by the seeded generators of shared/data/README.md.
     ///
     /// The stream is NumPy's default_rng(seed), so the public files are
@@ -180,6 +186,7 @@ fn main() -> Result<()> {
             println!("{}", serde_json::to_string(&r)?);
         }
         Command::Train(t) => learner::local_train::run(&t)?,
+        Command::Replay(o) => learner::replay::run(&o)?,
     }
     Ok(())
 }

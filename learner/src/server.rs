@@ -12,9 +12,10 @@ use common::actor_batch::{Accounting, Assembler, Offer, RejectReason};
 use common::data::read_instances;
 use common::model::Backend;
 use common::rollout::{Decode, rollouts_per_instance};
+use common::runlog::RunLog;
 use common::train::{Learner, StepStats, Trajectories};
 use common::transport::{Hub, Inbound, grpc, ipc, weights_message};
-use common::wire::{batch_from_wire, model_to_wire};
+use common::wire::{batch_from_wire, batch_to_wire, model_to_wire};
 use indicatif::{ProgressBar, ProgressStyle};
 use proto::v1;
 use serde::Serialize;
@@ -98,7 +99,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     learner.config.lr = cfg.optim.lr;
     std::fs::write(log_dir.join("run.toml"), toml::to_string(cfg)?)?;
     let validation = match &cfg.validate {
-        Some(v) => Some(read_instances(v)?.strict()?),
+        Some(v) => Some(Validation::read(v)?),
         None => None,
     };
 
@@ -154,6 +155,19 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         None
     };
 
+    let log_name = if learner.step == 0 {
+        "run.mcap".to_string()
+    } else {
+        format!("run-from-step-{}.mcap", learner.step)
+    };
+    let mut log = RunLog::create(&log_dir.join(log_name))?;
+    log.event(&v1::RunEvent {
+        step: learner.step,
+        kind: "config".into(),
+        text: toml::to_string(cfg)?,
+        ..Default::default()
+    })?;
+    log.end_step()?;
     let mut metrics = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -164,6 +178,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         assembler: Assembler::new(cfg.batch_size, cfg.max_staleness),
         actors: BTreeMap::new(),
         p_stay: Vec::new(),
+        events: Vec::new(),
     };
     let start = Instant::now();
     let start_step = learner.step;
@@ -196,7 +211,17 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
                 .sum::<f64>()
                 / cfg.batch_size as f64;
             let stats = learner.train_step(&Trajectories::from_actor_batches(&batches));
-            hub.publish(weights_message(learner.step, learner.weights()?, session, false));
+            if sampled(learner.step, cfg.episode_sampling) {
+                for b in &batches {
+                    log.episodes(&v1::TrainedBatch {
+                        step: learner.step,
+                        batch: Some(batch_to_wire(b, &cfg.run, 0, f64::NAN)),
+                    })?;
+                }
+            }
+            let weights = weights_message(learner.step, learner.weights()?, session, false);
+            let sha256 = weights.sha256.clone();
+            hub.publish(weights);
             let secs = step_started.elapsed().as_secs_f64();
             step_started = Instant::now();
             let acc = &intake.assembler.accounting;
@@ -212,16 +237,38 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
                 seconds: start.elapsed().as_secs_f64(),
             };
             writeln!(metrics, "{}", serde_json::to_string(&record)?)?;
+            log.metrics(&record.to_wire())?;
             let checkpoint = learner.step % cfg.checkpoint_every.max(1) == 0;
             if checkpoint {
                 learner.save(&ckpt)?;
+                log.event(&v1::RunEvent {
+                    step: learner.step,
+                    kind: "checkpoint".into(),
+                    text: ckpt.display().to_string(),
+                    ..Default::default()
+                })?;
+            }
+            log.weights(&v1::WeightsInfo {
+                version: learner.step,
+                sha256,
+                checkpoint: if checkpoint {
+                    ckpt.display().to_string()
+                } else {
+                    String::new()
+                },
+            })?;
+            for e in intake.events.drain(..) {
+                log.event(&e)?;
             }
             if cfg.eval_every > 0
                 && learner.step % cfg.eval_every == 0
                 && let Some(v) = &validation
             {
-                last_val = Some(validate(&learner, v));
+                let r = v.run(&learner);
+                last_val = Some(r.mean_cost);
+                log.eval(&r)?;
             }
+            log.end_step()?;
             progress.step(&record, last_val);
             if !progress.tty && (checkpoint || last_line.elapsed() > Duration::from_secs(30)) {
                 eprintln!("{}", progress.line(&record, last_val));
@@ -249,8 +296,20 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         ckpt.display()
     );
     if !interrupted && let Some(v) = &validation {
-        last_val = Some(validate(&learner, v));
+        let r = v.run(&learner);
+        last_val = Some(r.mean_cost);
+        log.eval(&r)?;
     }
+    for e in intake.events.drain(..) {
+        log.event(&e)?;
+    }
+    log.event(&v1::RunEvent {
+        step: learner.step,
+        kind: "finished".into(),
+        text: if interrupted { "interrupted" } else { "budget reached" }.into(),
+        ..Default::default()
+    })?;
+    log.finish()?;
     if let (Some(c), Some(v)) = (last_val, &cfg.validate) {
         eprintln!("learner: validation {}: greedy mean cost {c:.4}", v.display());
     }
@@ -302,21 +361,33 @@ struct Intake {
     assembler: Assembler,
     actors: BTreeMap<u32, ActorRecord>,
     p_stay: Vec<(usize, f64)>,
+    /// For the log's /events: joins and rejections since the last step.
+    events: Vec<v1::RunEvent>,
 }
 
 impl Intake {
     fn receive(&mut self, hub: &Hub, inb: Inbound, version: u64) {
         hub.took();
         let (n, per_instance) = (self.n, self.per_instance);
-        receive(
-            inb,
-            version,
-            n,
-            per_instance,
-            &mut self.assembler,
-            &mut self.actors,
-            &mut self.p_stay,
-        );
+        let actor = inb.batch.actor_id;
+        if !self.actors.contains_key(&actor) {
+            self.events.push(v1::RunEvent {
+                step: version,
+                kind: "actor_joined".into(),
+                actor_id: actor,
+                ..Default::default()
+            });
+        }
+        let (a, r, p) = (&mut self.assembler, &mut self.actors, &mut self.p_stay);
+        if let Some(r) = receive(inb, version, n, per_instance, a, r, p) {
+            self.events.push(v1::RunEvent {
+                step: version,
+                kind: "rejected".into(),
+                text: r.detail.clone(),
+                actor_id: actor,
+                reason: r.reason.name().into(),
+            });
+        }
     }
 }
 
@@ -329,7 +400,7 @@ fn receive(
     assembler: &mut Assembler,
     actors: &mut BTreeMap<u32, ActorRecord>,
     p_stay: &mut Vec<(usize, f64)>,
-) {
+) -> Option<common::actor_batch::Rejection> {
     let m = &inb.batch;
     let rec = actors.entry(m.actor_id).or_default();
     rec.batches += 1;
@@ -366,6 +437,10 @@ fn receive(
         counter.fetch_add(1, Ordering::Relaxed);
         t.processed.fetch_add(1, Ordering::Relaxed);
     }
+    match offer {
+        Offer::Rejected(r) => Some(r),
+        _ => None,
+    }
 }
 
 fn take_mean(v: &mut Vec<(usize, f64)>) -> Option<f64> {
@@ -375,18 +450,87 @@ fn take_mean(v: &mut Vec<(usize, f64)>) -> Option<f64> {
     mean
 }
 
-/// Greedy multi-start mean cost of the current weights on the validation set.
-fn validate(learner: &Learner, instances: &[common::Instance]) -> f64 {
-    let m = crate::eval::ModelOptions {
-        checkpoint: PathBuf::new(),
-        decode: Decode::Greedy,
-        augment: false,
-        seed: 0,
-        chunk: None,
-        backend: Backend::Flex,
-    };
-    let recs = crate::eval::solve_with_policy(&learner.inference_model(), instances, &m, &ProgressBar::hidden());
-    recs.iter().map(|r| r.cost).sum::<f64>() / recs.len().max(1) as f64
+/// The validation set and its reference costs (FILE.ref.jsonl beside it, when there).
+struct Validation {
+    path: PathBuf,
+    instances: Vec<common::Instance>,
+    refs: std::collections::HashMap<String, f64>,
+}
+
+impl Validation {
+    fn read(path: &std::path::Path) -> Result<Self> {
+        let instances = read_instances(path)?.strict()?;
+        let refs = match crate::eval::sibling_refs(path) {
+            Some(r) => common::data::read_references(&r)?
+                .strict()?
+                .into_iter()
+                .map(|x| (x.name, x.cost))
+                .collect(),
+            None => Default::default(),
+        };
+        Ok(Validation {
+            path: path.to_path_buf(),
+            instances,
+            refs,
+        })
+    }
+
+    /// Greedy multi-start decoding of the set with the current weights.
+    fn run(&self, learner: &Learner) -> v1::EvalResult {
+        let m = crate::eval::ModelOptions {
+            checkpoint: PathBuf::new(),
+            decode: Decode::Greedy,
+            augment: false,
+            seed: 0,
+            chunk: None,
+            backend: Backend::Flex,
+        };
+        let t = Instant::now();
+        let policy = learner.inference_model();
+        let recs = crate::eval::solve_with_policy(&policy, &self.instances, &m, &ProgressBar::hidden());
+        let n = recs.len().max(1) as f64;
+        let gaps: Vec<f64> = recs
+            .iter()
+            .filter_map(|r| self.refs.get(&r.name).map(|c| 100.0 * (r.cost - c) / c))
+            .collect();
+        v1::EvalResult {
+            step: learner.step,
+            dataset: self.path.display().to_string(),
+            decoding: "greedy".into(),
+            instances: recs.len() as u32,
+            mean_cost: recs.iter().map(|r| r.cost).sum::<f64>() / n,
+            mean_gap_percent: if gaps.is_empty() {
+                f64::NAN
+            } else {
+                gaps.iter().sum::<f64>() / gaps.len() as f64
+            },
+            seconds_per_instance: t.elapsed().as_secs_f64() / n,
+        }
+    }
+}
+
+/// Whether step `step`'s episodes are logged at sampling rate `rate`
+/// (deterministic: rate 0.25 logs every fourth step).
+fn sampled(step: u64, rate: f64) -> bool {
+    (step as f64 * rate).floor() > ((step - 1) as f64 * rate).floor()
+}
+
+impl StepRecord {
+    fn to_wire(&self) -> v1::TrainMetrics {
+        v1::TrainMetrics {
+            step: self.stats.step,
+            version: self.version,
+            loss: self.stats.loss,
+            mean_cost: self.stats.mean_cost,
+            best_cost: self.stats.best_cost,
+            instances_per_s: self.instances_per_s,
+            staleness: self.staleness,
+            rejected: self.rejected,
+            dropped_stale: self.dropped_stale,
+            mean_p_stay: self.mean_p_stay.unwrap_or(f64::NAN),
+            mean_importance_weight: self.stats.mean_weight,
+        }
+    }
 }
 
 fn session_id() -> u64 {

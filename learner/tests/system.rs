@@ -173,6 +173,27 @@ fn u(v: &Value, k: &str) -> u64 {
     v[k].as_u64().unwrap_or_else(|| panic!("{k} in {v}"))
 }
 
+/// The run's MCAP log: `learner replay --retrain` reproduces the logged
+/// losses from the logged episodes, and the episodes are exactly the
+/// trajectories trained on.
+fn check_log(dir: &Path) {
+    let o = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(["replay", dir.join("run.mcap").to_str().unwrap(), "--retrain"])
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success() && text.contains("losses match the log"), "{text}");
+    let trained = u(&summary(dir), "trained");
+    assert!(
+        text.contains(&format!(" {trained} trajectories")),
+        "episodes logged != trained ({trained}): {text}"
+    );
+}
+
 /// Every trajectory received is accounted for; none was rejected; both
 /// actors delivered; the cost fell.
 fn check_honest_run(dir: &Path, steps: u64, actor_ids: &[&str]) {
@@ -227,6 +248,7 @@ fn two_actors(transport: &str) {
         );
     }
     check_honest_run(dir.path(), 20, &["0", "1000"]);
+    check_log(dir.path());
 }
 
 #[test]
@@ -414,6 +436,7 @@ fn synchronous_training_matches_the_single_process_trainer() {
         .iter()
         .map(|r| r["loss"].as_f64().unwrap())
         .collect();
+    check_log(dir.path());
 
     let cfg: PolicyConfig = serde_json::from_str(MODEL).unwrap();
     let optim = OptimConfig {

@@ -1,0 +1,212 @@
+//! `learner replay RUN.mcap`: a run log read back: at a glance, as CSV, or
+//! retrained from its logged episodes to reproduce (or debug) the run
+//! without actors.
+
+use crate::config::ServeConfig;
+use anyhow::{Context, Result, bail};
+use common::actor_batch::ActorBatch;
+use common::model::Backend;
+use common::runlog::{Recovered, read};
+use common::train::{Learner, Trajectories};
+use common::wire::batch_from_wire;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, clap::Args)]
+pub struct ReplayOptions {
+    /// The run's log (LOG_DIR/run.mcap); a truncated one is read to its last complete chunk.
+    #[arg(value_name = "RUN.mcap")]
+    pub log: PathBuf,
+    /// Write metrics.csv and evals.csv into DIR.
+    #[arg(long, value_name = "DIR")]
+    pub csv: Option<PathBuf>,
+    /// Feed the logged episodes, in logged order, to a fresh learner with the
+    /// logged config and seed, and compare its losses with the logged ones.
+    #[arg(long)]
+    pub retrain: bool,
+    /// --retrain: the largest loss difference accepted.
+    #[arg(long, default_value_t = 1e-5)]
+    pub tolerance: f64,
+}
+
+/// The run's configuration, from its `config` event.
+pub fn config_of(r: &Recovered) -> Result<ServeConfig> {
+    let e = r
+        .events
+        .iter()
+        .find(|e| e.kind == "config")
+        .context("the log has no config event (not written by `learner`?)")?;
+    toml::from_str(&e.text).context("the log's config event")
+}
+
+pub fn summary(path: &Path, r: &Recovered) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "log        {} ({} messages)", path.display(), r.messages);
+    if let Some(t) = &r.truncated {
+        let _ = writeln!(s, "truncated  read up to the last complete chunk: {t}");
+    }
+    if let Ok(c) = config_of(r) {
+        let _ = writeln!(
+            s,
+            "run        `{}`: {}, batch {}, max staleness {}, seed {}, lr {}",
+            c.run, c.problem, c.batch_size, c.max_staleness, c.seed, c.optim.lr
+        );
+    }
+    let (first, last) = (r.metrics.first(), r.metrics.last());
+    if let (Some(f), Some(l)) = (first, last) {
+        let _ = writeln!(s, "steps      {} to {} ({} logged)", f.step, l.step, r.metrics.len());
+    }
+    let trajectories: usize = r
+        .episodes
+        .iter()
+        .filter_map(|e| e.batch.as_ref())
+        .map(|b| b.rollouts.len())
+        .sum();
+    let _ = writeln!(
+        s,
+        "episodes   {} batches, {trajectories} trajectories",
+        r.episodes.len()
+    );
+    let mut reasons: std::collections::BTreeMap<&str, usize> = Default::default();
+    for e in r.events.iter().filter(|e| e.kind == "rejected") {
+        *reasons.entry(e.reason.as_str()).or_default() += 1;
+    }
+    let _ = writeln!(s, "rejected   {reasons:?} (batches)");
+    let joined: Vec<u32> = r
+        .events
+        .iter()
+        .filter(|e| e.kind == "actor_joined")
+        .map(|e| e.actor_id)
+        .collect();
+    let _ = writeln!(s, "actors     {joined:?}");
+    if !r.evals.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n| step | dataset | mean cost | gap % | s/instance |\n|---|---|---|---|---|"
+        );
+        for e in &r.evals {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {:.4} | {:.3} | {:.4} |",
+                e.step, e.dataset, e.mean_cost, e.mean_gap_percent, e.seconds_per_instance
+            );
+        }
+    }
+    if !r.metrics.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n| step | loss | mean cost | best cost | instances/s | staleness | rejected | stale |\n|---|---|---|---|---|---|---|---|"
+        );
+        let every = r.metrics.len().div_ceil(20).max(1);
+        for (k, m) in r.metrics.iter().enumerate() {
+            if k % every == 0 || k + 1 == r.metrics.len() {
+                let _ = writeln!(
+                    s,
+                    "| {} | {:+.5} | {:.4} | {:.4} | {:.1} | {:.2} | {} | {} |",
+                    m.step,
+                    m.loss,
+                    m.mean_cost,
+                    m.best_cost,
+                    m.instances_per_s,
+                    m.staleness,
+                    m.rejected,
+                    m.dropped_stale
+                );
+            }
+        }
+    }
+    s
+}
+
+pub fn write_csv(dir: &Path, r: &Recovered) -> Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let mut m = String::from(
+        "step,version,loss,mean_cost,best_cost,instances_per_s,staleness,rejected,dropped_stale,mean_p_stay,mean_importance_weight\n",
+    );
+    for x in &r.metrics {
+        let _ = writeln!(
+            m,
+            "{},{},{},{},{},{},{},{},{},{},{}",
+            x.step,
+            x.version,
+            x.loss,
+            x.mean_cost,
+            x.best_cost,
+            x.instances_per_s,
+            x.staleness,
+            x.rejected,
+            x.dropped_stale,
+            x.mean_p_stay,
+            x.mean_importance_weight
+        );
+    }
+    std::fs::write(dir.join("metrics.csv"), m)?;
+    let mut e = String::from("step,dataset,decoding,instances,mean_cost,mean_gap_percent,seconds_per_instance\n");
+    for x in &r.evals {
+        let _ = writeln!(
+            e,
+            "{},{},{},{},{},{},{}",
+            x.step, x.dataset, x.decoding, x.instances, x.mean_cost, x.mean_gap_percent, x.seconds_per_instance
+        );
+    }
+    std::fs::write(dir.join("evals.csv"), e)?;
+    Ok(())
+}
+
+/// Retrains from the logged episodes; returns the largest loss difference.
+pub fn retrain(r: &Recovered, tolerance: f64) -> Result<f64> {
+    let cfg = config_of(r)?;
+    if r.metrics.first().is_none_or(|m| m.step != 1) {
+        bail!("--retrain needs a log that starts at step 1 (this one continues a resumed run)");
+    }
+    if cfg.episode_sampling < 1.0 {
+        bail!(
+            "--retrain needs every episode; this run logged a share of {} (--episode-sampling 1)",
+            cfg.episode_sampling
+        );
+    }
+    let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
+    let mut learner = Learner::new(&cfg.model, cfg.optim.clone(), cfg.seed, &device);
+    let mut worst = 0.0f64;
+    for m in &r.metrics {
+        let batches: Vec<ActorBatch> = r
+            .episodes
+            .iter()
+            .filter(|e| e.step == m.step)
+            .filter_map(|e| e.batch.as_ref())
+            .map(|b| batch_from_wire(b).map_err(|e| anyhow::anyhow!("step {}: a logged batch: {e}", m.step)))
+            .collect::<Result<_>>()?;
+        if batches.is_empty() {
+            bail!("step {}: no episodes logged (the log was cut before them?)", m.step);
+        }
+        let stats = learner.train_step(&Trajectories::from_actor_batches(&batches));
+        let diff = (stats.loss - m.loss).abs();
+        worst = worst.max(diff);
+        if diff > tolerance {
+            bail!(
+                "diverges at step {}: retrained loss {} vs logged {} (difference {diff:.3e} > {tolerance:e})",
+                m.step,
+                stats.loss,
+                m.loss
+            );
+        }
+    }
+    Ok(worst)
+}
+
+pub fn run(o: &ReplayOptions) -> Result<()> {
+    let r = read(&o.log)?;
+    println!("{}", summary(&o.log, &r));
+    if let Some(dir) = &o.csv {
+        write_csv(dir, &r)?;
+        println!("wrote {}/metrics.csv and evals.csv", dir.display());
+    }
+    if o.retrain {
+        let worst = retrain(&r, o.tolerance)?;
+        println!(
+            "retrained {} steps from the logged episodes: losses match the log (largest difference {worst:.2e})",
+            r.metrics.len()
+        );
+    }
+    Ok(())
+}
