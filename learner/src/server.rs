@@ -366,10 +366,12 @@ struct Intake {
 }
 
 impl Intake {
+    /// Decodes, checks and queues one arrival, keeping every count and
+    /// noting joins and rejections for the log.
     fn receive(&mut self, hub: &Hub, inb: Inbound, version: u64) {
         hub.took();
-        let (n, per_instance) = (self.n, self.per_instance);
-        let actor = inb.batch.actor_id;
+        let m = &inb.batch;
+        let (actor, worker, p) = (m.actor_id, m.worker_id, m.mean_p_stay);
         if !self.actors.contains_key(&actor) {
             self.events.push(v1::RunEvent {
                 step: version,
@@ -378,68 +380,47 @@ impl Intake {
                 ..Default::default()
             });
         }
-        let (a, r, p) = (&mut self.assembler, &mut self.actors, &mut self.p_stay);
-        if let Some(r) = receive(inb, version, n, per_instance, a, r, p) {
+        let rec = self.actors.entry(actor).or_default();
+        rec.batches += 1;
+        rec.trajectories += m.rollouts.len() as u64;
+        if rec.first_batch_version.is_none() {
+            rec.first_batch_version = Some(m.weights_version);
+            rec.version_at_first_batch = Some(version);
+        }
+        let offer = match batch_from_wire(m) {
+            Err(r) => {
+                self.assembler.count_rejected(m.rollouts.len() as u64, r.reason);
+                Offer::Rejected(r)
+            }
+            Ok(b) => {
+                let instances = b.instances.len();
+                let o = self.assembler.offer(b, version, self.n, self.per_instance);
+                if o == Offer::Queued && p.is_finite() {
+                    self.p_stay.push((instances, p));
+                }
+                o
+            }
+        };
+        if let Some(t) = inb.tally {
+            let counter = match offer {
+                Offer::Queued => &t.accepted,
+                Offer::DroppedStale { .. } => &t.dropped_stale,
+                Offer::Rejected(_) => &t.rejected,
+            };
+            counter.fetch_add(1, Ordering::Relaxed);
+            t.processed.fetch_add(1, Ordering::Relaxed);
+        }
+        if let Offer::Rejected(r) = offer {
+            rec.rejected_batches += 1;
+            eprintln!("learner: rejected a batch of actor {actor} worker {worker}: {r}");
             self.events.push(v1::RunEvent {
                 step: version,
                 kind: "rejected".into(),
-                text: r.detail.clone(),
+                text: r.detail,
                 actor_id: actor,
                 reason: r.reason.name().into(),
             });
         }
-    }
-}
-
-/// Decodes, checks and queues one arrival, keeping every count.
-fn receive(
-    inb: Inbound,
-    version: u64,
-    n: usize,
-    per_instance: usize,
-    assembler: &mut Assembler,
-    actors: &mut BTreeMap<u32, ActorRecord>,
-    p_stay: &mut Vec<(usize, f64)>,
-) -> Option<common::actor_batch::Rejection> {
-    let m = &inb.batch;
-    let rec = actors.entry(m.actor_id).or_default();
-    rec.batches += 1;
-    rec.trajectories += m.rollouts.len() as u64;
-    if rec.first_batch_version.is_none() {
-        rec.first_batch_version = Some(m.weights_version);
-        rec.version_at_first_batch = Some(version);
-    }
-    let (actor, worker, p) = (m.actor_id, m.worker_id, m.mean_p_stay);
-    let offer = match batch_from_wire(m) {
-        Err(r) => {
-            assembler.count_rejected(m.rollouts.len() as u64, r.reason);
-            Offer::Rejected(r)
-        }
-        Ok(b) => {
-            let instances = b.instances.len();
-            let o = assembler.offer(b, version, n, per_instance);
-            if o == Offer::Queued && p.is_finite() {
-                p_stay.push((instances, p));
-            }
-            o
-        }
-    };
-    if let Offer::Rejected(r) = &offer {
-        rec.rejected_batches += 1;
-        eprintln!("learner: rejected a batch of actor {actor} worker {worker}: {r}");
-    }
-    if let Some(t) = inb.tally {
-        let counter = match offer {
-            Offer::Queued => &t.accepted,
-            Offer::DroppedStale { .. } => &t.dropped_stale,
-            Offer::Rejected(_) => &t.rejected,
-        };
-        counter.fetch_add(1, Ordering::Relaxed);
-        t.processed.fetch_add(1, Ordering::Relaxed);
-    }
-    match offer {
-        Offer::Rejected(r) => Some(r),
-        _ => None,
     }
 }
 

@@ -144,9 +144,12 @@ fn actor(args: &[&str]) -> Proc {
     Proc::start(&actor_bin(), &args)
 }
 
-/// The gRPC URL the learner printed.
+/// The gRPC URL the learner printed (waiting for the line).
 fn grpc_url(l: &mut Proc) -> String {
-    let line = l.wait_for("gRPC on ", Duration::from_secs(60));
+    url_in(&l.wait_for("gRPC on ", Duration::from_secs(60)))
+}
+
+fn url_in(line: &str) -> String {
     let addr = line
         .split("gRPC on ")
         .nth(1)
@@ -368,15 +371,7 @@ fn tokio_stream(v: Vec<v1::TrajectoryBatch>) -> impl tonic::IntoStreamingRequest
 }
 
 fn grpc_url_again(l: &Proc) -> String {
-    let line = l.seen.iter().find(|x| x.contains("gRPC on ")).unwrap();
-    let addr = line
-        .split("gRPC on ")
-        .nth(1)
-        .unwrap()
-        .split_whitespace()
-        .next()
-        .unwrap();
-    format!("http://{addr}")
+    url_in(l.seen.iter().find(|x| x.contains("gRPC on ")).unwrap())
 }
 
 #[test]
