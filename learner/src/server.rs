@@ -168,9 +168,12 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         ..Default::default()
     })?;
     log.end_step()?;
+    // A resumed run continues the file; a fresh one into the same dir starts it anew.
     let mut metrics = std::fs::OpenOptions::new()
         .create(true)
-        .append(true)
+        .write(true)
+        .append(cfg.resume)
+        .truncate(!cfg.resume)
         .open(log_dir.join("metrics.jsonl"))?;
     let mut intake = Intake {
         n,
