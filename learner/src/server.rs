@@ -14,7 +14,7 @@ use common::model::Backend;
 use common::rollout::{Decode, rollouts_per_instance};
 use common::runlog::RunLog;
 use common::train::{Learner, StepStats, Trajectories};
-use common::transport::{Hub, Inbound, grpc, ipc, weights_message};
+use common::transport::{Hub, Inbound, grpc, ipc, unique_id, weights_message};
 use common::wire::{batch_from_wire, batch_to_wire, model_to_wire};
 use indicatif::{ProgressBar, ProgressStyle};
 use proto::v1;
@@ -105,7 +105,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
 
     let n = cfg.problem.n_pairs;
     let per_instance = rollouts_per_instance(n, Decode::Sample(n));
-    let session = session_id();
+    let session = unique_id();
     let run_config = v1::RunConfig {
         protocol_version: proto::PROTOCOL_VERSION,
         run: cfg.run.clone(),
@@ -515,14 +515,6 @@ impl StepRecord {
             mean_importance_weight: self.stats.mean_weight,
         }
     }
-}
-
-fn session_id() -> u64 {
-    let t = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64);
-    // Never 0: actors use 0 for "no session yet".
-    (t ^ ((std::process::id() as u64) << 40)) | 1
 }
 
 /// The live bar on a terminal; lines every checkpoint (or 30 s) otherwise.

@@ -382,11 +382,7 @@ fn a_late_joining_actor_gets_the_current_weights_before_its_first_batch() {
     let mut l = learner(dir.path(), &run, &["--max-steps", "14", "--max-staleness", "100"]);
     l.wait_for("gRPC on", Duration::from_secs(60));
     let _a0 = actor(&["--run", &run, "--workers", "1", "--id", "0"]);
-    let end = Instant::now() + Duration::from_secs(180);
-    while metrics(dir.path()).len() < 5 {
-        assert!(Instant::now() < end, "the first actor trained nothing");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_steps(dir.path(), 5);
     let joined_at = metrics(dir.path()).len() as u64;
     let mut a1 = actor(&["--run", &run, "--workers", "1", "--id", "1"]);
     let line = a1.wait_for("weights version", Duration::from_secs(60));
@@ -462,6 +458,13 @@ fn wait_steps(dir: &Path, at_least: usize) {
     }
 }
 
+/// The step of the checkpoint in the run's log dir.
+fn checkpoint_step(dir: &Path) -> u64 {
+    let state: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoint/state.json")).unwrap()).unwrap();
+    u(&state, "step")
+}
+
 fn pid_in(line: &str) -> u32 {
     line.split("pid ")
         .nth(1)
@@ -493,9 +496,7 @@ fn supervised_actors_restart_sigterm_checkpoints_and_resume_continues() {
     assert_eq!(s["interrupted"].as_bool(), Some(true), "{s}");
     assert!(u(&s, "actor_restarts") >= 1, "{s}");
     let steps = u(&s, "steps");
-    let state: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("checkpoint/state.json")).unwrap()).unwrap();
-    assert_eq!(u(&state, "step"), steps, "the checkpoint is the last step");
+    assert_eq!(checkpoint_step(dir.path()), steps, "the checkpoint is the last step");
     // The supervised actor went with the learner.
     std::thread::sleep(Duration::from_millis(500));
     assert!(
@@ -534,9 +535,7 @@ fn an_actor_waits_for_a_restarted_learner_and_joins_it() {
     signal(l.child.id(), "-KILL");
     let _ = l.finish(Duration::from_secs(10));
     std::thread::sleep(Duration::from_millis(500));
-    let state: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("checkpoint/state.json")).unwrap()).unwrap();
-    let target = (u(&state, "step") + 4).to_string();
+    let target = (checkpoint_step(dir.path()) + 4).to_string();
     let mut l = learner(dir.path(), &run, &["--resume", "--max-steps", &target]);
     let (ok, text) = l.finish(Duration::from_secs(240));
     assert!(ok, "the second learner failed:\n{text}");

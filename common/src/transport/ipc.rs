@@ -318,10 +318,7 @@ pub fn connect_actor(
             .map_err(|x| err("notifier", x))?;
         Ok((s, ports, ring))
     };
-    let nonce = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(1, |d| d.as_nanos() as u64)
-        ^ ((std::process::id() as u64) << 32);
+    let nonce = super::unique_id();
     spawn("ipc-actor", setup, move |(s, (to_learner, config, weights), ring)| {
         let mut id = actor_id;
         let mut last_hello: Option<Instant> = None;

@@ -42,6 +42,16 @@ pub fn verify_weights(w: &v1::Weights) -> Result<(), String> {
     Ok(())
 }
 
+/// A number unlikely to repeat across processes and starts (clock and pid),
+/// never 0, which the protocol reserves for "none": learner sessions and
+/// iceoryx2 hello nonces.
+pub fn unique_id() -> u64 {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    (t ^ ((std::process::id() as u64) << 40)) | 1
+}
+
 /// Run names become iceoryx2 service names and directory names: letters,
 /// digits, `-` and `_`, 1 to 64 of them.
 pub fn check_run_name(run: &str) -> Result<(), String> {
