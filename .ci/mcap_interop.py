@@ -9,7 +9,7 @@ from collections import Counter
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-EXPECTED = {"/train/metrics", "/train/episodes", "/eval/results", "/weights", "/events"}
+EXPECTED = {"/train/metrics", "/train/episodes", "/eval/results", "/weights", "/events", "/eval/route"}
 
 
 def main(path: str) -> int:
@@ -23,6 +23,12 @@ def main(path: str) -> int:
                 steps.append(decoded.step)
             if channel.topic == "/train/episodes":
                 assert decoded.batch.rollouts, "an episode batch without rollouts"
+            if channel.topic == "/eval/route":
+                # Foxglove's 3D panel finds scenes by this schema name.
+                assert _schema.name == "foxglove.SceneUpdate", _schema.name
+                entity = decoded.entities[0]
+                nodes = len(entity.spheres) + len(entity.cubes)
+                assert len(entity.lines[1].points) == nodes, "the tour does not visit every node once"
     missing = EXPECTED - set(counts)
     print(f"{path}: {dict(counts)}")
     if missing:

@@ -17,6 +17,7 @@ pub mod model;
 pub mod rng;
 pub mod rollout;
 pub mod runlog;
+pub mod scene;
 pub mod solver;
 pub mod tour;
 pub mod train;

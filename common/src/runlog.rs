@@ -19,6 +19,8 @@ pub const EPISODES: &str = "/train/episodes";
 pub const EVAL: &str = "/eval/results";
 pub const WEIGHTS: &str = "/weights";
 pub const EVENTS: &str = "/events";
+/// Each evaluation's route as a `foxglove.SceneUpdate` (Foxglove's 3D panel).
+pub const ROUTE: &str = "/eval/route";
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunLogError {
@@ -64,6 +66,7 @@ impl RunLog {
             (EVAL, "caadrl.v1.EvalResult"),
             (WEIGHTS, "caadrl.v1.WeightsInfo"),
             (EVENTS, "caadrl.v1.RunEvent"),
+            (ROUTE, "foxglove.SceneUpdate"),
         ] {
             let schema = writer
                 .add_schema(message, "protobuf", proto::FILE_DESCRIPTOR_SET)
@@ -82,7 +85,10 @@ impl RunLog {
     }
 
     fn write(&mut self, topic: &'static str, m: &impl prost::Message) -> Result<(), RunLogError> {
-        let t = now_ns();
+        self.write_at(topic, m, now_ns())
+    }
+
+    fn write_at(&mut self, topic: &'static str, m: &impl prost::Message, t: u64) -> Result<(), RunLogError> {
         let header = mcap::records::MessageHeader {
             channel_id: self.channels[topic],
             sequence: self.sequence,
@@ -106,8 +112,14 @@ impl RunLog {
         self.write(EPISODES, m)
     }
 
+    /// Writes the evaluation and, when it carries a route, that route's scene.
     pub fn eval(&mut self, m: &v1::EvalResult) -> Result<(), RunLogError> {
-        self.write(EVAL, m)
+        let t = now_ns();
+        self.write_at(EVAL, m, t)?;
+        match &m.route {
+            Some(r) => self.write_at(ROUTE, &crate::scene::route_scene(r, m.step, t), t),
+            None => Ok(()),
+        }
     }
 
     pub fn weights(&mut self, m: &v1::WeightsInfo) -> Result<(), RunLogError> {
@@ -144,6 +156,8 @@ pub struct Recovered {
     pub evals: Vec<v1::EvalResult>,
     pub weights: Vec<v1::WeightsInfo>,
     pub events: Vec<v1::RunEvent>,
+    /// The `/eval/route` scenes (their data is also in `evals[..].route`).
+    pub scenes: Vec<proto::foxglove::SceneUpdate>,
     /// None for a complete file; otherwise why reading stopped early.
     pub truncated: Option<String>,
     pub messages: usize,
@@ -180,6 +194,9 @@ pub fn read(path: &Path) -> Result<Recovered, RunLogError> {
             EVAL => out.evals.push(v1::EvalResult::decode(data).map_err(bad)?),
             WEIGHTS => out.weights.push(v1::WeightsInfo::decode(data).map_err(bad)?),
             EVENTS => out.events.push(v1::RunEvent::decode(data).map_err(bad)?),
+            ROUTE => out
+                .scenes
+                .push(proto::foxglove::SceneUpdate::decode(data).map_err(bad)?),
             _ => {}
         }
         out.messages += 1;
@@ -228,6 +245,21 @@ mod tests {
                 }),
             })
             .unwrap();
+            if step % 10 == 0 {
+                log.eval(&v1::EvalResult {
+                    step,
+                    mean_cost: 3.0,
+                    route: Some(v1::Route {
+                        instance: "v0".into(),
+                        coords: vec![0.5, 0.5, 0.2, 0.2, 0.8, 0.8],
+                        tour: vec![1, 2],
+                        cost: 1.7,
+                        reference: f64::NAN,
+                    }),
+                    ..Default::default()
+                })
+                .unwrap();
+            }
             log.end_step().unwrap();
         }
         log
@@ -243,6 +275,11 @@ mod tests {
         assert_eq!((r.metrics.len(), r.episodes.len(), r.events.len()), (20, 20, 1));
         assert_eq!(r.metrics[19].loss, 10.0);
         assert_eq!(r.events[0].text, "run = \"x\"");
+        // Each evaluation with a route brings its Foxglove scene.
+        assert_eq!((r.evals.len(), r.scenes.len()), (2, 2));
+        assert_eq!(r.evals[1].route.as_ref().unwrap().tour, vec![1, 2]);
+        assert_eq!(r.scenes[1].entities[0].id, "v0");
+        assert_eq!(r.scenes[1].entities[0].lines[1].points.len(), 3);
 
         // Killed after step 20: no summary, no closing magic; all 20 steps read.
         let killed = dir.path().join("killed.mcap");

@@ -6,6 +6,7 @@ pub mod config;
 pub mod eval;
 pub mod generate;
 pub mod local_train;
+pub mod plot;
 pub mod replay;
 pub mod server;
 pub mod supervisor;

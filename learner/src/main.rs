@@ -101,8 +101,9 @@ enum Command {
     /// Writes a checkpoint to --out every --checkpoint-every steps and at the
     /// end; --resume continues from the checkpoint in --out.
     Train(learner::local_train::LocalTrain),
-    /// Read a run's MCAP log: the run at a glance, CSV, or a retraining that
-    /// reproduces its losses from the logged episodes.
+    /// Read a run's MCAP log: the run at a glance, CSV, SVG figures (curves
+    /// and routes), or a retraining that reproduces its losses from the
+    /// logged episodes.
     ///
     /// A log cut short (the learner was killed) is read up to its last
     /// complete chunk, and the summary says so.

@@ -17,9 +17,18 @@ pub struct ReplayOptions {
     /// The run's log (LOG_DIR/run.mcap); a truncated one is read to its last complete chunk.
     #[arg(value_name = "RUN.mcap")]
     pub log: PathBuf,
+    /// Print the run at a glance: config, steps, episodes, rejections, actors,
+    /// evaluations and the training curve as a table (what a bare `replay` does).
+    #[arg(long)]
+    pub summary: bool,
     /// Write metrics.csv and evals.csv into DIR.
     #[arg(long, value_name = "DIR")]
     pub csv: Option<PathBuf>,
+    /// Write SVG figures into DIR: cost.svg (batch and validation cost per
+    /// step), loss.svg, gap.svg (validation gap, with references) and
+    /// route-step-N.svg (each evaluation's route of the first validation instance).
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
     /// Feed the logged episodes, in logged order, to a fresh learner with the
     /// logged config and seed, and compare its losses with the logged ones.
     #[arg(long)]
@@ -153,6 +162,100 @@ pub fn write_csv(dir: &Path, r: &Recovered) -> Result<()> {
     Ok(())
 }
 
+/// Writes the run's figures into `dir` and returns their paths.
+pub fn write_plots(dir: &Path, r: &Recovered) -> Result<Vec<PathBuf>> {
+    use crate::plot::{self, Series};
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut written = Vec::new();
+    let mut put = |name: String, svg: Option<String>| -> Result<()> {
+        if let Some(svg) = svg {
+            let path = dir.join(name);
+            std::fs::write(&path, svg).with_context(|| format!("writing {}", path.display()))?;
+            written.push(path);
+        }
+        Ok(())
+    };
+    let curve = |f: fn(&proto::v1::TrainMetrics) -> f64| r.metrics.iter().map(|m| (m.step as f64, f(m))).collect();
+    let val: Vec<(f64, f64)> = r.evals.iter().map(|e| (e.step as f64, e.mean_cost)).collect();
+    let gap: Vec<(f64, f64)> = r.evals.iter().map(|e| (e.step as f64, e.mean_gap_percent)).collect();
+    let run = config_of(r)
+        .map(|c| format!("{} ({})", c.run, c.problem))
+        .unwrap_or_default();
+    put(
+        "cost.svg".into(),
+        plot::line_chart(
+            &format!("{run}: tour cost"),
+            "learner step",
+            "mean tour length",
+            &[
+                Series {
+                    name: "batch mean",
+                    color: plot::BLUE,
+                    points: curve(|m| m.mean_cost),
+                    dots: false,
+                },
+                Series {
+                    name: "batch best",
+                    color: plot::ORANGE,
+                    points: curve(|m| m.best_cost),
+                    dots: false,
+                },
+                Series {
+                    name: "validation (greedy)",
+                    color: plot::GREEN,
+                    points: val,
+                    dots: true,
+                },
+            ],
+        ),
+    )?;
+    put(
+        "loss.svg".into(),
+        plot::line_chart(
+            &format!("{run}: POMO loss"),
+            "learner step",
+            "loss",
+            &[Series {
+                name: "loss",
+                color: plot::RED,
+                points: curve(|m| m.loss),
+                dots: false,
+            }],
+        ),
+    )?;
+    put(
+        "gap.svg".into(),
+        plot::line_chart(
+            &format!("{run}: validation gap to the reference"),
+            "learner step",
+            "mean gap %",
+            &[Series {
+                name: "greedy, multi-start",
+                color: plot::GREEN,
+                points: gap,
+                dots: true,
+            }],
+        ),
+    )?;
+    for e in &r.evals {
+        let Some(route) = &e.route else { continue };
+        let coords: Vec<(f64, f64)> = route.coords.chunks_exact(2).map(|c| (c[0], c[1])).collect();
+        let tour: Vec<usize> = route.tour.iter().map(|&v| v as usize).collect();
+        let title = match common::scene::gap_percent(route) {
+            Some(g) => format!(
+                "{} at step {}: cost {:.4}, gap {g:.2} %",
+                route.instance, e.step, route.cost
+            ),
+            None => format!("{} at step {}: cost {:.4}", route.instance, e.step, route.cost),
+        };
+        put(
+            format!("route-step-{:06}.svg", e.step),
+            Some(plot::route(&title, &coords, &tour)),
+        )?;
+    }
+    Ok(written)
+}
+
 /// Retrains from the logged episodes; returns the largest loss difference.
 pub fn retrain(r: &Recovered, tolerance: f64) -> Result<f64> {
     let cfg = config_of(r)?;
@@ -196,7 +299,24 @@ pub fn retrain(r: &Recovered, tolerance: f64) -> Result<f64> {
 
 pub fn run(o: &ReplayOptions) -> Result<()> {
     let r = read(&o.log)?;
-    println!("{}", summary(&o.log, &r));
+    if o.summary || (o.csv.is_none() && o.plot.is_none() && !o.retrain) {
+        println!("{}", summary(&o.log, &r));
+    } else {
+        let state = r
+            .truncated
+            .as_deref()
+            .map_or("complete".to_string(), |t| format!("truncated: {t}"));
+        println!(
+            "{}: {} messages, {} steps ({state})",
+            o.log.display(),
+            r.messages,
+            r.metrics.len()
+        );
+    }
+    if let Some(dir) = &o.plot {
+        let files = write_plots(dir, &r)?;
+        println!("wrote {} figures into {}", files.len(), dir.display());
+    }
     if let Some(dir) = &o.csv {
         write_csv(dir, &r)?;
         println!("wrote {}/metrics.csv and evals.csv", dir.display());

@@ -489,6 +489,17 @@ impl Validation {
                 gaps.iter().sum::<f64>() / gaps.len() as f64
             },
             seconds_per_instance: t.elapsed().as_secs_f64() / n,
+            // Always the first instance, so the logged routes compare step to step.
+            route: recs.first().map(|r| {
+                let inst = &self.instances[0];
+                v1::Route {
+                    instance: r.name.clone(),
+                    coords: inst.coords().iter().flat_map(|c| c.map(f64::from)).collect(),
+                    tour: r.tour.iter().map(|&v| v as u32).collect(),
+                    cost: r.cost,
+                    reference: self.refs.get(&r.name).copied().unwrap_or(f64::NAN),
+                }
+            }),
         }
     }
 }

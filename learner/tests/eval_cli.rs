@@ -1,14 +1,11 @@
 //! `learner eval` and `learner generate` as a user runs them: real processes,
 //! real files.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
-fn data_dir() -> PathBuf {
-    std::env::var("CAADRL_DATA_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"))
-}
+mod support;
+use support::data_dir;
 
 fn learner(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_learner"))

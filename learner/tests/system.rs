@@ -14,6 +14,8 @@ use std::sync::Mutex;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+mod support;
+
 /// A small, fast model; every test's processes share it.
 const MODEL: &str = r#"{"n_layers":2,"d_model":32,"n_heads":4,"d_ff":64}"#;
 
@@ -181,7 +183,12 @@ fn u(v: &Value, k: &str) -> u64 {
 /// trajectories trained on.
 fn check_log(dir: &Path) {
     let o = Command::new(env!("CARGO_BIN_EXE_learner"))
-        .args(["replay", dir.join("run.mcap").to_str().unwrap(), "--retrain"])
+        .args([
+            "replay",
+            dir.join("run.mcap").to_str().unwrap(),
+            "--summary",
+            "--retrain",
+        ])
         .output()
         .unwrap();
     let text = format!(
@@ -233,7 +240,22 @@ fn two_actors(transport: &str) {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let run = format!("t-{transport}-{}", std::process::id());
-    let mut l = learner(dir.path(), &run, &["--max-steps", "20", "--max-staleness", "4"]);
+    let val = support::data_dir().join("pdp10-cluster-v.jsonl");
+    let val = val.to_str().unwrap();
+    let mut l = learner(
+        dir.path(),
+        &run,
+        &[
+            "--max-steps",
+            "20",
+            "--max-staleness",
+            "4",
+            "--validate",
+            val,
+            "--eval-every",
+            "10",
+        ],
+    );
     let url = grpc_url(&mut l);
     let mut base = vec!["--run", &run, "--workers", "1"];
     if transport == "grpc" {
@@ -252,6 +274,51 @@ fn two_actors(transport: &str) {
     }
     check_honest_run(dir.path(), 20, &["0", "1000"]);
     check_log(dir.path());
+    check_routes_and_plots(dir.path());
+}
+
+/// Every evaluation (steps 10 and 20, then the final one) logged its route
+/// of the first validation instance and a Foxglove scene of it, and
+/// `learner replay --plot` draws the curves and each route.
+fn check_routes_and_plots(dir: &Path) {
+    let r = common::runlog::read(&dir.join("run.mcap")).unwrap();
+    let steps: Vec<u64> = r.evals.iter().map(|e| e.step).collect();
+    assert_eq!(steps, vec![10, 20, 20]);
+    assert_eq!(r.scenes.len(), r.evals.len());
+    for (e, scene) in r.evals.iter().zip(&r.scenes) {
+        let route = e.route.as_ref().expect("a route");
+        let xy: Vec<[f32; 2]> = route.coords.chunks(2).map(|c| [c[0] as f32, c[1] as f32]).collect();
+        let n = xy.len() / 2;
+        let inst = Instance::new(route.instance.clone(), xy[0], &xy[1..=n], &xy[n + 1..]).unwrap();
+        let tour: Vec<usize> = route.tour.iter().map(|&v| v as usize).collect();
+        let cost = common::tour::checked_cost(&inst, &tour).expect("a feasible route");
+        assert!((cost - route.cost).abs() < 1e-4, "{cost} vs {}", route.cost);
+        assert!(route.reference > 0.0 && route.cost >= route.reference - 1e-6);
+        let entity = &scene.entities[0];
+        assert_eq!(entity.id, route.instance);
+        assert_eq!(entity.lines[1].points.len(), tour.len() + 1, "the tour from the depot");
+    }
+    let out = dir.join("plots");
+    let o = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args([
+            "replay",
+            dir.join("run.mcap").to_str().unwrap(),
+            "--plot",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in [
+        "cost.svg",
+        "loss.svg",
+        "gap.svg",
+        "route-step-000010.svg",
+        "route-step-000020.svg",
+    ] {
+        let svg = std::fs::read_to_string(out.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "{f}");
+    }
 }
 
 #[test]

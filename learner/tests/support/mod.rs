@@ -1,0 +1,10 @@
+//! Helpers shared by the learner's integration tests.
+
+use std::path::PathBuf;
+
+/// The shared instance sets (`CAADRL_DATA_DIR`, else `../shared/data` beside the repository).
+pub fn data_dir() -> PathBuf {
+    std::env::var("CAADRL_DATA_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"))
+}
