@@ -163,6 +163,31 @@ pub struct Recovered {
     pub messages: usize,
 }
 
+impl Recovered {
+    /// Appends the log of a resumed run (`run-from-step-N.mcap`). Steps of
+    /// this log from the resumed one's first step on were redone after the
+    /// checkpoint it resumed from, so they are replaced rather than kept twice.
+    pub fn append(&mut self, next: Recovered) {
+        if let Some(first) = next.metrics.first().map(|m| m.step) {
+            self.metrics.retain(|m| m.step < first);
+            self.episodes.retain(|e| e.step < first);
+            self.evals.retain(|e| e.step < first);
+            self.weights.retain(|w| w.version < first);
+        }
+        self.metrics.extend(next.metrics);
+        self.episodes.extend(next.episodes);
+        self.evals.extend(next.evals);
+        self.weights.extend(next.weights);
+        self.events.extend(next.events);
+        self.scenes.extend(next.scenes);
+        self.messages += next.messages;
+        // Only the last log may be cut short without losing steps in the middle.
+        self.truncated = next
+            .truncated
+            .or(self.truncated.take().map(|t| format!("an earlier log: {t}")));
+    }
+}
+
 /// Reads a log, or as much of a truncated one as its complete chunks hold.
 pub fn read(path: &Path) -> Result<Recovered, RunLogError> {
     let p = path.display().to_string();

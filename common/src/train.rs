@@ -252,17 +252,14 @@ impl Learner {
             optim: self.config.clone(),
         };
         let state = serde_json::to_vec_pretty(&state).expect("state serialises");
-        for (name, bytes) in [
-            ("model.bpk", &model[..]),
-            ("optim.bpk", &optim[..]),
-            ("state.json", &state[..]),
-        ] {
-            let path = dir.join(name);
-            let tmp = dir.join(format!(".{name}.tmp"));
-            std::fs::write(&tmp, bytes).map_err(|e| io(&e, &tmp))?;
-            std::fs::rename(&tmp, &path).map_err(|e| io(&e, &path))?;
-        }
-        Ok(())
+        write_files(
+            dir,
+            &[
+                ("model.bpk", &model[..]),
+                ("optim.bpk", &optim[..]),
+                ("state.json", &state[..]),
+            ],
+        )
     }
 
     /// Restores a learner written by [`Learner::save`], on `device`.
@@ -296,11 +293,68 @@ pub fn policy_to_bytes(policy: &Policy) -> Result<Vec<u8>, CheckpointError> {
     Ok(bytes.to_vec())
 }
 
-/// A policy of configuration `cfg` on `device`, with weights from [`policy_to_bytes`].
+/// Casts every float parameter of a module to one dtype.
+struct CastFloats(burn::tensor::DType);
+
+impl burn::module::ModuleMapper for CastFloats {
+    fn map_float<const D: usize>(&mut self, param: burn::module::Param<Tensor<D>>) -> burn::module::Param<Tensor<D>> {
+        let dtype = self.0;
+        param.map(|t| t.cast(dtype))
+    }
+}
+
+/// A policy's weights stored as f16 (half the bytes of [`policy_to_bytes`]),
+/// for shipped checkpoints; [`policy_from_bytes`] reads both and computes in f32.
+pub fn policy_to_bytes_f16(policy: &Policy) -> Result<Vec<u8>, CheckpointError> {
+    let half = policy.clone().map(&mut CastFloats(burn::tensor::DType::F16));
+    let bytes = half
+        .into_record()
+        .into_bytes()
+        .map_err(|e| format_err(Path::new("<weights>"), e))?;
+    Ok(bytes.to_vec())
+}
+
+/// A policy of configuration `cfg` on `device`, with weights from
+/// [`policy_to_bytes`] or [`policy_to_bytes_f16`] (cast to the model's f32).
 pub fn policy_from_bytes(cfg: &PolicyConfig, bytes: Vec<u8>, device: &Device) -> Result<Policy, CheckpointError> {
     let record =
         ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| format_err(Path::new("<weights>"), e))?;
-    Ok(Policy::new(cfg, device).load_record(record))
+    Ok(Policy::new(cfg, device).load_record(record.cast_to_module_dtype()))
+}
+
+/// Writes an inference-only copy of checkpoint `from` into `to`: the policy
+/// (f16 when `half`) and `state.json`, without the optimiser, so
+/// `learner eval --checkpoint TO` works and the files stay small.
+pub fn export_policy(from: &Path, to: &Path, half: bool, device: &Device) -> Result<(), CheckpointError> {
+    let io = |e: &dyn std::fmt::Display, p: &Path| CheckpointError::Io {
+        path: p.display().to_string(),
+        message: e.to_string(),
+    };
+    let policy = load_policy(from, device)?;
+    let model = if half {
+        policy_to_bytes_f16(&policy)?
+    } else {
+        policy_to_bytes(&policy)?
+    };
+    std::fs::create_dir_all(to).map_err(|e| io(&e, to))?;
+    let state = std::fs::read(from.join("state.json")).map_err(|e| io(&e, &from.join("state.json")))?;
+    write_files(to, &[("model.bpk", &model[..]), ("state.json", &state[..])])
+}
+
+/// Each file goes to a temporary name first, then is renamed, so a crash
+/// never leaves a half-written checkpoint file.
+fn write_files(dir: &Path, files: &[(&str, &[u8])]) -> Result<(), CheckpointError> {
+    for (name, bytes) in files {
+        let path = dir.join(name);
+        let tmp = dir.join(format!(".{name}.tmp"));
+        let io = |e: std::io::Error, p: &Path| CheckpointError::Io {
+            path: p.display().to_string(),
+            message: e.to_string(),
+        };
+        std::fs::write(&tmp, bytes).map_err(|e| io(e, &tmp))?;
+        std::fs::rename(&tmp, &path).map_err(|e| io(e, &path))?;
+    }
+    Ok(())
 }
 
 /// Loads only the policy of a checkpoint directory, for inference on `device`.

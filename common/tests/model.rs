@@ -219,6 +219,41 @@ fn checkpoint_round_trip_gives_identical_outputs_and_state() {
     assert!(e.contains("is ") && e.contains("a checkpoint directory"), "{e}");
 }
 
+#[test]
+fn an_f16_export_halves_the_weights_and_loads_for_inference() {
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let learner = Learner::new(&cfg, OptimConfig::default(), 5, &device());
+    let dir = tempfile::tempdir().unwrap();
+    let (full, half) = (dir.path().join("full"), dir.path().join("half"));
+    learner.save(&full).unwrap();
+    common::train::export_policy(&full, &half, true, &device()).unwrap();
+    let size = |d: &std::path::Path| std::fs::metadata(d.join("model.bpk")).unwrap().len() as f64;
+    let ratio = size(&half) / size(&full);
+    assert!(ratio > 0.45 && ratio < 0.6, "f16 / f32 size {ratio}");
+    assert!(!half.join("optim.bpk").exists());
+    // Every parameter is the f32 one rounded to f16 (relative error <= 2^-11).
+    struct Flat(Vec<f32>);
+    impl ModuleVisitor for Flat {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.0
+                .extend(param.val().into_data().convert::<f32>().try_into_vec::<f32>().unwrap());
+        }
+    }
+    let (mut a, mut b) = (Flat(vec![]), Flat(vec![]));
+    load_policy(&full, &device()).unwrap().visit(&mut a);
+    load_policy(&half, &device()).unwrap().visit(&mut b);
+    assert_eq!(a.0.len(), b.0.len());
+    let worst =
+        a.0.iter()
+            .zip(&b.0)
+            .map(|(x, y)| (x - y).abs() / x.abs().max(1e-4))
+            .fold(0.0f32, f32::max);
+    assert!(
+        worst > 0.0 && worst <= 1.0 / 2048.0 + 1e-6,
+        "largest relative change {worst}"
+    );
+}
+
 fn mean_greedy_cost(policy: &common::model::Policy, insts: &[Instance]) -> f64 {
     let refs: Vec<&Instance> = insts.iter().collect();
     let batch = rollout(policy, &refs, &vec![0; refs.len()], Decode::Greedy, &mut Pcg64::seed(0));

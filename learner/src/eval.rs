@@ -50,6 +50,8 @@ pub struct EvalOptions {
     pub refs: Option<PathBuf>,
     pub no_refs: bool,
     pub out: Option<PathBuf>,
+    /// Where to draw one SVG per instance (its tour, cost and gap).
+    pub plot: Option<PathBuf>,
     pub skip_bad: bool,
     pub dp_memory_mib: u64,
     pub progress: bool,
@@ -160,6 +162,9 @@ pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
     if let Some(out) = &opts.out {
         write_jsonl(out, &records).with_context(|| format!("cannot write {}", out.display()))?;
     }
+    if let Some(dir) = &opts.plot {
+        plot_routes(dir, opts, &instances, &records, &refs)?;
+    }
     let count = records.len() as f64;
     let gaps: Vec<f64> = records
         .iter()
@@ -175,6 +180,46 @@ pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
         wall_s,
         records,
     })
+}
+
+/// One SVG per instance: `DIR/NAME.svg`, its title the solver, cost and gap.
+fn plot_routes(
+    dir: &Path,
+    opts: &EvalOptions,
+    instances: &[Instance],
+    records: &[SolutionRecord],
+    refs: &HashMap<String, Reference>,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let solver = match (&opts.model, opts.solver) {
+        (Some(m), SolverKind::Model) => format!("model {}{}", m.decode, if m.augment { " x8" } else { "" }),
+        (_, s) => s.name().to_string(),
+    };
+    for (inst, r) in instances.iter().zip(records) {
+        let coords: Vec<(f64, f64)> = inst.coords().iter().map(|c| (c[0] as f64, c[1] as f64)).collect();
+        let gap = refs
+            .get(&r.name)
+            .map(|rf| format!(", gap {:.2} %", 100.0 * (r.cost - rf.cost) / rf.cost))
+            .unwrap_or_default();
+        let title = format!("{} ({solver}): cost {:.4}{gap}", r.name, r.cost);
+        // Instance names come from files: keep the file name to safe characters.
+        let safe: String = r
+            .name
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        let path = dir.join(format!("{safe}.svg"));
+        std::fs::write(&path, crate::plot::route(&title, &coords, &r.tour))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    eprintln!("wrote {} route images into {}", records.len(), dir.display());
+    Ok(())
 }
 
 fn load_refs(opts: &EvalOptions) -> Result<HashMap<String, Reference>> {

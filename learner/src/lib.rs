@@ -8,5 +8,6 @@ pub mod generate;
 pub mod local_train;
 pub mod plot;
 pub mod replay;
+pub mod report;
 pub mod server;
 pub mod supervisor;

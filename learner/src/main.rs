@@ -59,6 +59,11 @@ enum Command {
         /// Where to write one solution line per instance.
         #[arg(long, value_name = "OUT.jsonl")]
         out: Option<PathBuf>,
+        /// Draw each instance's tour into DIR/NAME.svg: depot, pickups and
+        /// deliveries apart, each pair's link faint, the tour with its
+        /// direction, the cost and gap in the title.
+        #[arg(long, value_name = "DIR")]
+        plot: Option<PathBuf>,
         /// Evaluate the good lines of a file that has bad ones (default: refuse the file).
         #[arg(long)]
         skip_bad: bool,
@@ -108,6 +113,26 @@ enum Command {
     /// A log cut short (the learner was killed) is read up to its last
     /// complete chunk, and the summary says so.
     Replay(learner::replay::ReplayOptions),
+    /// Run a list of evaluation cases and write the paper-style table.
+    ///
+    /// Each case (a solver or a checkpoint, a dataset, a decoding) runs as
+    /// `learner eval` would; the table (objective, gap %, time per instance,
+    /// and the machine) goes to OUT/results.md and OUT/results.csv, each
+    /// case's solution lines to OUT/results-lines/. See docs/report.toml.
+    Report(learner::report::ReportOptions),
+    /// Write an inference-only copy of a checkpoint: the policy (f16 unless
+    /// --f32) and state.json, without the optimiser, for shipping. `learner
+    /// eval --checkpoint OUT` reads it; training cannot resume from it.
+    Export {
+        /// The checkpoint directory (LOG_DIR/checkpoint).
+        #[arg(long, value_name = "DIR")]
+        checkpoint: PathBuf,
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Keep the weights in f32 (twice the bytes).
+        #[arg(long)]
+        f32: bool,
+    },
     /// Write instances drawn by the seeded generators of shared/data/README.md.
     ///
     /// The stream is NumPy's default_rng(seed), so the public files are
@@ -141,6 +166,7 @@ fn main() -> Result<()> {
             refs,
             no_refs,
             out,
+            plot,
             skip_bad,
             dp_memory_mib,
             threads,
@@ -160,6 +186,7 @@ fn main() -> Result<()> {
                 refs,
                 no_refs,
                 out,
+                plot,
                 skip_bad,
                 dp_memory_mib,
                 progress: std::io::stderr().is_terminal(),
@@ -188,6 +215,20 @@ fn main() -> Result<()> {
         }
         Command::Train(t) => learner::local_train::run(&t)?,
         Command::Replay(o) => learner::replay::run(&o)?,
+        Command::Report(o) => {
+            learner::report::run(&o)?;
+        }
+        Command::Export { checkpoint, out, f32 } => {
+            let device = common::model::Backend::Flex.device().map_err(anyhow::Error::msg)?;
+            common::train::export_policy(&checkpoint, &out, !f32, &device)?;
+            let bytes = std::fs::metadata(out.join("model.bpk"))?.len();
+            println!(
+                "wrote {} ({:.1} MB of {} weights)",
+                out.display(),
+                bytes as f64 / 1e6,
+                if f32 { "f32" } else { "f16" }
+            );
+        }
     }
     Ok(())
 }

@@ -14,9 +14,10 @@ use std::path::{Path, PathBuf};
 
 #[derive(Clone, Debug, clap::Args)]
 pub struct ReplayOptions {
-    /// The run's log (LOG_DIR/run.mcap); a truncated one is read to its last complete chunk.
-    #[arg(value_name = "RUN.mcap")]
-    pub log: PathBuf,
+    /// The run's log (LOG_DIR/run.mcap), then the logs of its resumptions
+    /// (run-from-step-N.mcap) in order; a truncated log is read to its last complete chunk.
+    #[arg(value_name = "RUN.mcap", required = true, num_args = 1..)]
+    pub logs: Vec<PathBuf>,
     /// Print the run at a glance: config, steps, episodes, rejections, actors,
     /// evaluations and the training curve as a table (what a bare `replay` does).
     #[arg(long)]
@@ -48,9 +49,51 @@ pub fn config_of(r: &Recovered) -> Result<ServeConfig> {
     toml::from_str(&e.text).context("the log's config event")
 }
 
-pub fn summary(path: &Path, r: &Recovered) -> String {
+/// The logs read in order, each resumption's continuing the last; and the
+/// training time, summed over the learner invocations that wrote them.
+pub fn read_logs(paths: &[PathBuf]) -> Result<(Recovered, f64)> {
+    let mut all: Option<Recovered> = None;
+    let mut seconds = 0.0;
+    for p in paths {
+        let r = read(p)?;
+        seconds += r.metrics.last().map_or(0.0, |m| m.seconds);
+        match &mut all {
+            None => all = Some(r),
+            Some(a) => {
+                if let (Some(start), Some(last), Some(first)) = (a.metrics.first(), a.metrics.last(), r.metrics.first())
+                {
+                    if first.step > last.step + 1 {
+                        bail!(
+                            "{} starts at step {} but the logs before it end at step {}: a log is missing",
+                            p.display(),
+                            first.step,
+                            last.step
+                        );
+                    }
+                    if first.step <= start.step {
+                        bail!(
+                            "{} starts at step {}, not after the logs before it (from step {}): give the logs in order",
+                            p.display(),
+                            first.step,
+                            start.step
+                        );
+                    }
+                }
+                a.append(r)
+            }
+        }
+    }
+    Ok((all.unwrap_or_default(), seconds))
+}
+
+pub fn summary(paths: &[PathBuf], r: &Recovered, seconds: f64) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "log        {} ({} messages)", path.display(), r.messages);
+    let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
+    let _ = writeln!(s, "log        {} ({} messages)", names.join(" + "), r.messages);
+    let _ = writeln!(
+        s,
+        "time       {seconds:.0} s of training (summed over the learner runs)"
+    );
     if let Some(t) = &r.truncated {
         let _ = writeln!(s, "truncated  read up to the last complete chunk: {t}");
     }
@@ -298,17 +341,17 @@ pub fn retrain(r: &Recovered, tolerance: f64) -> Result<f64> {
 }
 
 pub fn run(o: &ReplayOptions) -> Result<()> {
-    let r = read(&o.log)?;
+    let (r, seconds) = read_logs(&o.logs)?;
     if o.summary || (o.csv.is_none() && o.plot.is_none() && !o.retrain) {
-        println!("{}", summary(&o.log, &r));
+        println!("{}", summary(&o.logs, &r, seconds));
     } else {
         let state = r
             .truncated
             .as_deref()
             .map_or("complete".to_string(), |t| format!("truncated: {t}"));
         println!(
-            "{}: {} messages, {} steps ({state})",
-            o.log.display(),
+            "{} log(s): {} messages, {} steps ({state})",
+            o.logs.len(),
             r.messages,
             r.metrics.len()
         );

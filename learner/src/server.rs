@@ -524,6 +524,7 @@ impl StepRecord {
             dropped_stale: self.dropped_stale,
             mean_p_stay: self.mean_p_stay.unwrap_or(f64::NAN),
             mean_importance_weight: self.stats.mean_weight,
+            seconds: self.seconds,
         }
     }
 }

@@ -222,3 +222,164 @@ fn train_then_eval_with_the_model_solver() {
     fails_with(&["--checkpoint", p(dir.path()), "--decode", "beam"], "sample:K");
     fails_with(&["--checkpoint", p(dir.path())], "a checkpoint directory");
 }
+
+/// The first `count` instances of a shared set and their references, as a
+/// set of its own in `dir` (with its `.ref.jsonl` beside it).
+fn head_of(set: &str, count: usize, dir: &Path) -> std::path::PathBuf {
+    let take = |from: &str, to: &Path| {
+        let text = std::fs::read_to_string(data_dir().join(from)).unwrap();
+        let lines: Vec<&str> = text.lines().take(count).collect();
+        std::fs::write(to, lines.join("\n") + "\n").unwrap();
+    };
+    let data = dir.join(format!("{set}.jsonl"));
+    take(&format!("{set}.jsonl"), &data);
+    take(&format!("{set}.ref.jsonl"), &dir.join(format!("{set}.ref.jsonl")));
+    data
+}
+
+fn small_checkpoint(dir: &Path) -> std::path::PathBuf {
+    let ckpt = dir.join("ckpt");
+    let small = r#"{"d_model": 16, "n_layers": 1, "n_heads": 2, "d_ff": 32}"#;
+    let o = learner(&[
+        "train",
+        "--problem",
+        "pdp10-cluster",
+        "--steps",
+        "2",
+        "--batch-size",
+        "8",
+        "--model",
+        small,
+        "--out",
+        p(&ckpt),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    ckpt
+}
+
+#[test]
+fn the_report_table_is_recomputed_from_its_own_solution_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = head_of("pdp10-cluster-v", 12, dir.path());
+    let ckpt = small_checkpoint(dir.path());
+    let cases = dir.path().join("cases.toml");
+    std::fs::write(
+        &cases,
+        format!(
+            r#"title = "test table"
+[[case]]
+data = "{d}"
+solver = "exact"
+[[case]]
+data = "{d}"
+solver = "nearest"
+[[case]]
+label = "tiny model"
+data = "{d}"
+solver = "model"
+checkpoint = "{c}"
+decode = "sample:8"
+augment = 8
+"#,
+            d = p(&data),
+            c = p(&ckpt)
+        ),
+    )
+    .unwrap();
+    let out = dir.path().join("docs");
+    let o = learner(&["report", p(&cases), "--out", p(&out)]);
+    assert!(o.status.success(), "{}", text(&o));
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.starts_with("# test table") && md.contains("Measured on "), "{md}");
+    assert!(
+        md.contains("| tiny model | pdp10-cluster-v | sample:8 x8 | 12 |"),
+        "{md}"
+    );
+    let refs: std::collections::HashMap<String, f64> =
+        common::data::read_references(&dir.path().join("pdp10-cluster-v.ref.jsonl"))
+            .unwrap()
+            .items
+            .into_iter()
+            .map(|r| (r.name, r.cost))
+            .collect();
+    let insts = common::data::read_instances(&data).unwrap().items;
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 3, "{csv}");
+    for row in &rows {
+        let lines = common::data::read_solutions(&out.join(row[7]))
+            .unwrap()
+            .strict()
+            .unwrap();
+        assert_eq!(lines.len(), 12);
+        let mut cost = 0.0;
+        let mut gap = 0.0;
+        let mut time = 0.0;
+        for (inst, l) in insts.iter().zip(&lines) {
+            let c = common::tour::checked_cost(inst, &l.tour).expect("feasible");
+            assert!((c - l.cost).abs() < 1e-9);
+            cost += c / 12.0;
+            gap += 100.0 * (c - refs[&l.name]) / refs[&l.name] / 12.0;
+            time += l.time_s / 12.0;
+        }
+        let num = |k: usize| row[k].parse::<f64>().unwrap();
+        assert!((num(4) - cost).abs() < 1e-9, "{row:?}: mean cost {cost}");
+        assert!((num(5) - gap).abs() < 1e-9, "{row:?}: mean gap {gap}");
+        assert!((num(6) - time).abs() < 1e-12, "{row:?}: time {time}");
+    }
+    assert!(rows[0][5].parse::<f64>().unwrap().abs() < 1e-6, "exact has no gap");
+    assert!(
+        rows[1][5].parse::<f64>().unwrap() > 1.0,
+        "nearest neighbour is far from optimal"
+    );
+
+    // A bad case is refused, naming it, before anything runs.
+    std::fs::write(
+        &cases,
+        format!(
+            "[[case]]\ndata = \"{}\"\nsolver = \"exact\"\ndecode = \"greedy\"\n",
+            p(&data)
+        ),
+    )
+    .unwrap();
+    let o = learner(&["report", p(&cases), "--out", p(&out)]);
+    assert!(!o.status.success() && text(&o).contains("case 1"), "{}", text(&o));
+}
+
+#[test]
+fn eval_plots_every_route_and_an_f16_export_decodes_alike() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = head_of("pdp10-uniform-v", 5, dir.path());
+    let ckpt = small_checkpoint(dir.path());
+    let half = dir.path().join("half");
+    let o = learner(&["export", "--checkpoint", p(&ckpt), "--out", p(&half)]);
+    assert!(o.status.success() && text(&o).contains("f16"), "{}", text(&o));
+    let plots = dir.path().join("plots");
+    let mut costs = Vec::new();
+    for c in [&ckpt, &half] {
+        let out = dir.path().join("m.jsonl");
+        let o = learner(&[
+            "eval",
+            "--data",
+            p(&data),
+            "--solver",
+            "model",
+            "--checkpoint",
+            p(c),
+            "--out",
+            p(&out),
+            "--plot",
+            p(&plots),
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+        let lines = common::data::read_solutions(&out).unwrap().strict().unwrap();
+        costs.push(lines.iter().map(|l| l.cost).sum::<f64>() / 5.0);
+    }
+    // f16 weights move a random model's greedy tours little (a trained one: see the README).
+    assert!((costs[0] - costs[1]).abs() / costs[0] < 0.02, "{costs:?}");
+    for k in 0..5 {
+        let svg = std::fs::read_to_string(plots.join(format!("pdp10-uniform-v-{k:04}.svg"))).unwrap();
+        assert!(svg.contains("gap") && svg.contains("model greedy"), "{svg}");
+        assert_eq!(svg.matches("marker-mid").count(), 11, "10 customers and the way back");
+    }
+}

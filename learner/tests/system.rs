@@ -588,6 +588,37 @@ fn supervised_actors_restart_sigterm_checkpoints_and_resume_continues() {
         "steps continue from the checkpoint"
     );
     assert_eq!(u(&summary(dir.path()), "steps"), steps + 3);
+
+    // The two logs replay as one run; the resumed log alone lacks the start.
+    let logs = [
+        dir.path().join("run.mcap"),
+        dir.path().join(format!("run-from-step-{steps}.mcap")),
+    ];
+    let csv = dir.path().join("csv");
+    let o = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .arg("replay")
+        .args(&logs)
+        .args(["--summary", "--csv"])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}{}", String::from_utf8_lossy(&o.stderr));
+    assert!(text.contains(&format!("steps      1 to {}", steps + 3)), "{text}");
+    let logged: Vec<u64> = std::fs::read_to_string(csv.join("metrics.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(logged, (1..=steps + 3).collect::<Vec<_>>());
+    let o = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .arg("replay")
+        .args([&logs[1], &logs[0]])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("give the logs in order"), "{err}");
 }
 
 #[test]
