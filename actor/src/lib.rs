@@ -6,8 +6,9 @@
 use anyhow::{Result, bail};
 use common::actor::{WorkerId, generate_batch};
 use common::model::Backend;
-use common::transport::{DEFAULT_RUN, Link, check_run_name, grpc, ipc};
+use common::transport::{DEFAULT_RUN, Link, check_run_name, grpc, ipc, read_token};
 use common::wire::batch_to_wire;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -29,6 +30,10 @@ pub struct ActorOptions {
     /// the learner assigns one from 1000 up.
     #[arg(long)]
     pub id: Option<u32>,
+    /// gRPC: a file holding the learner's auth token (default: $CAADRL_AUTH_TOKEN
+    /// when set). Kept off the command line, where `ps` would show it.
+    #[arg(long, value_name = "FILE")]
+    pub auth_token_file: Option<PathBuf>,
     /// Exit when the parent process does (used by `learner --actors N`).
     #[arg(long, hide = true)]
     pub exit_with_parent: bool,
@@ -68,8 +73,9 @@ pub fn run(opts: &ActorOptions, stop: Arc<AtomicBool>) -> Result<ActorReport> {
             })
         }
         Some(url) => {
+            let token = read_token(opts.auth_token_file.as_deref()).map_err(anyhow::Error::msg)?;
             let (l, url, run, id, s) = (link.clone(), url.clone(), opts.run.clone(), opts.id, stop.clone());
-            std::thread::spawn(move || grpc::connect_actor(l, outgoing, url, run, id, s).map_err(Into::into))
+            std::thread::spawn(move || grpc::connect_actor(l, outgoing, url, run, id, token, s).map_err(Into::into))
         }
     };
     let where_ = opts

@@ -56,6 +56,9 @@ pub struct ServeConfig {
     /// Share of learner steps whose trained trajectories go to the MCAP log
     /// (1: all, which `learner replay --retrain` needs; 0: none).
     pub episode_sampling: f64,
+    /// A file holding the token gRPC actors must present (default:
+    /// $CAADRL_AUTH_TOKEN when set; otherwise gRPC is open to anyone who can reach it).
+    pub auth_token_file: Option<PathBuf>,
 }
 
 impl Default for ServeConfig {
@@ -84,6 +87,7 @@ impl Default for ServeConfig {
             eval_every: 0,
             resume: false,
             episode_sampling: 1.0,
+            auth_token_file: None,
         }
     }
 }
@@ -166,6 +170,11 @@ pub struct ServeArgs {
     /// (1 keeps all, which `learner replay --retrain` needs). [default: 1]
     #[arg(long, value_name = "RATE")]
     pub episode_sampling: Option<f64>,
+    /// A file holding the token gRPC actors must present as `authorization:
+    /// Bearer TOKEN` (16-512 visible ASCII characters). Default:
+    /// $CAADRL_AUTH_TOKEN when set, else no authentication.
+    #[arg(long, value_name = "FILE")]
+    pub auth_token_file: Option<PathBuf>,
 }
 
 impl ServeArgs {
@@ -196,6 +205,9 @@ impl ServeArgs {
         }
         if self.log_dir.is_some() {
             c.log_dir = self.log_dir.clone();
+        }
+        if self.auth_token_file.is_some() {
+            c.auth_token_file = self.auth_token_file.clone();
         }
         if self.actor_bin.is_some() {
             c.actor_bin = self.actor_bin.clone();

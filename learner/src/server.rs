@@ -72,6 +72,8 @@ pub struct Summary {
     pub rejected: BTreeMap<String, u64>,
     pub dropped_at_shutdown: u64,
     pub malformed_messages: u64,
+    /// gRPC calls refused for a missing or wrong auth token.
+    pub unauthenticated_calls: u64,
     pub actor_restarts: u64,
     pub validation: Option<f64>,
     pub interrupted: bool,
@@ -137,16 +139,19 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         .with_context(|| format!("gRPC: cannot listen on {addr} (port in use? try --port 0 for any free port)"))?;
     let grpc_address = listener.local_addr()?.to_string();
     let (shutdown_tx, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = rt.spawn(grpc::serve(hub.clone(), listener, async {
+    let token = common::transport::read_token(cfg.auth_token_file.as_deref()).map_err(anyhow::Error::msg)?;
+    let authenticated = token.is_some();
+    let server = rt.spawn(grpc::serve(hub.clone(), listener, token, async {
         let _ = shutdown_rx.await;
     }));
     let ipc_stop = Arc::new(AtomicBool::new(false));
     let ipc_thread = ipc::serve_learner(hub.clone(), ipc_stop.clone())?;
     eprintln!(
-        "learner: run `{}` ({}), gRPC on {grpc_address} (actor --learner http://HOST:PORT --run {0}), \
+        "learner: run `{}` ({}), gRPC on {grpc_address}{} (actor --learner http://HOST:PORT --run {0}), \
          shared memory for local actors (actor --run {0}); logs in {}",
         cfg.run,
         cfg.problem,
+        if authenticated { " with an auth token" } else { "" },
         log_dir.display()
     );
     let mut supervisor = if cfg.actors > 0 {
@@ -186,6 +191,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     let start = Instant::now();
     let start_step = learner.step;
     let mut last_val: Option<f64> = None;
+    let mut unauthenticated_logged = 0u64;
     let progress = Progress::new(cfg, start_step);
     let mut last_line = Instant::now();
 
@@ -262,6 +268,24 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
             })?;
             for e in intake.events.drain(..) {
                 log.event(&e)?;
+            }
+            let refused = hub.unauthenticated.load(Ordering::Relaxed);
+            if refused > unauthenticated_logged {
+                eprintln!(
+                    "learner: refused {} gRPC calls without the right auth token",
+                    refused - unauthenticated_logged
+                );
+                log.event(&v1::RunEvent {
+                    step: learner.step,
+                    kind: "rejected".into(),
+                    reason: "unauthenticated".into(),
+                    text: format!(
+                        "{} gRPC calls without the right auth token",
+                        refused - unauthenticated_logged
+                    ),
+                    ..Default::default()
+                })?;
+                unauthenticated_logged = refused;
             }
             if cfg.eval_every > 0
                 && learner.step % cfg.eval_every == 0
@@ -346,6 +370,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
             .collect(),
         dropped_at_shutdown: acc.dropped_at_shutdown,
         malformed_messages: hub.malformed.load(Ordering::Relaxed),
+        unauthenticated_calls: hub.unauthenticated.load(Ordering::Relaxed),
         actor_restarts: restarts,
         validation: last_val,
         interrupted,

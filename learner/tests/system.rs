@@ -645,3 +645,83 @@ fn an_actor_waits_for_a_restarted_learner_and_joins_it() {
     let s = summary(dir.path());
     assert!(s["actors"]["0"]["batches"].as_u64().unwrap_or(0) > 0, "{s}");
 }
+
+/// With --auth-token-file, gRPC callers without the token (a raw client, one
+/// with a wrong token, an actor without one) get UNAUTHENTICATED and are
+/// counted; the health service stays open; an actor with the token trains.
+#[test]
+fn grpc_with_a_token_refuses_other_callers_and_counts_them() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-auth-{}", std::process::id());
+    let token = dir.path().join("token");
+    std::fs::write(&token, "s3cret-token-for-the-test-0123\n").unwrap();
+    let token = token.to_str().unwrap();
+    let mut l = learner(dir.path(), &run, &["--max-steps", "5", "--auth-token-file", token]);
+    let line = l.wait_for("gRPC on ", Duration::from_secs(60));
+    assert!(line.contains("with an auth token"), "{line}");
+    let url = url_in(&line);
+    let (codes, health) = tokio::runtime::Runtime::new().unwrap().block_on({
+        let (url, run) = (url.clone(), run.clone());
+        async move {
+            let channel = tonic::transport::Endpoint::from_shared(url)
+                .unwrap()
+                .connect()
+                .await
+                .unwrap();
+            let request = || v1::GetRunConfigRequest {
+                run: run.clone(),
+                protocol_version: proto::PROTOCOL_VERSION,
+                actor_id: None,
+            };
+            let mut codes = Vec::new();
+            let mut bare = v1::learner_client::LearnerClient::new(channel.clone());
+            codes.push(bare.get_run_config(request()).await.unwrap_err().code());
+            let mut wrong =
+                v1::learner_client::LearnerClient::with_interceptor(channel.clone(), |mut r: tonic::Request<()>| {
+                    r.metadata_mut()
+                        .insert("authorization", "Bearer not-the-token-at-all-123".parse().unwrap());
+                    Ok(r)
+                });
+            codes.push(wrong.get_run_config(request()).await.unwrap_err().code());
+            let mut h = tonic_health::pb::health_client::HealthClient::new(channel);
+            let check = tonic_health::pb::HealthCheckRequest {
+                service: "caadrl.v1.Learner".into(),
+            };
+            (codes, h.check(check).await.unwrap().into_inner().status)
+        }
+    });
+    assert_eq!(codes, vec![tonic::Code::Unauthenticated; 2]);
+    assert_eq!(
+        health,
+        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+    );
+    // An actor without the token gives up at once and says why.
+    let mut a = actor(&["--learner", &url, "--run", &run, "--workers", "1"]);
+    let (ok, text) = a.finish(Duration::from_secs(30));
+    assert!(!ok && text.contains("requires an auth token"), "{text}");
+    let mut a = actor(&[
+        "--learner",
+        &url,
+        "--run",
+        &run,
+        "--workers",
+        "1",
+        "--auth-token-file",
+        token,
+    ]);
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "learner failed:\n{text}");
+    let _ = a.finish(Duration::from_secs(20));
+    let s = summary(dir.path());
+    assert_eq!(u(&s, "steps"), 5, "{s}");
+    assert_eq!(u(&s, "unauthenticated_calls"), 3, "{s}");
+    let r = common::runlog::read(&dir.path().join("run.mcap")).unwrap();
+    assert!(
+        r.events
+            .iter()
+            .any(|e| e.kind == "rejected" && e.reason == "unauthenticated"),
+        "{:?}",
+        r.events
+    );
+}

@@ -1,6 +1,10 @@
 //! gRPC (tonic) across hosts: the `caadrl.v1.Learner` service, the standard
 //! health service beside it, and the actor's client, which reconnects with
 //! backoff when the learner goes away.
+//!
+//! With a token (`read_token`), every call to the Learner service must carry
+//! `authorization: Bearer TOKEN`; others get UNAUTHENTICATED and are counted.
+//! The health service stays open, so probes need no secret.
 
 use super::{Hub, Link, MAX_MESSAGE_BYTES, PushTally};
 use crate::wire::check_peer;
@@ -90,17 +94,47 @@ impl Learner for LearnerService {
     }
 }
 
-/// Serves the learner and health services on `listener` until `shutdown`.
+/// Compares without an early exit, so timing does not reveal a token's prefix.
+fn same_secret(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Serves the learner and health services on `listener` until `shutdown`;
+/// with `token`, the learner service admits only callers presenting it.
 pub async fn serve(
     hub: Arc<Hub>,
     listener: tokio::net::TcpListener,
+    token: Option<String>,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), tonic::transport::Error> {
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<LearnerServer<LearnerService>>().await;
-    let service = LearnerServer::new(LearnerService { hub })
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let counter = hub.clone();
+    let check = move |req: Request<()>| -> Result<Request<()>, Status> {
+        let Some(want) = &token else { return Ok(req) };
+        let presented = req
+            .metadata()
+            .get("authorization")
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "));
+        match presented {
+            Some(t) if same_secret(t.as_bytes(), want.as_bytes()) => Ok(req),
+            other => {
+                counter.unauthenticated.fetch_add(1, Ordering::Relaxed);
+                Err(Status::unauthenticated(if other.is_some() {
+                    "wrong auth token: give the actor the learner's (--auth-token-file or $CAADRL_AUTH_TOKEN)"
+                } else {
+                    "this learner requires an auth token: give the actor --auth-token-file FILE or $CAADRL_AUTH_TOKEN"
+                }))
+            }
+        }
+    };
+    let service = tonic::service::interceptor::InterceptedService::new(
+        LearnerServer::new(LearnerService { hub })
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES),
+        check,
+    );
     tonic::transport::Server::builder()
         .add_service(health)
         .add_service(service)
@@ -125,15 +159,25 @@ enum Attempt {
 
 /// Runs the actor's side until the run is finished or `stop` is set:
 /// fetch the config, watch weights into the link, push queued batches;
-/// on a lost connection retry with backoff (0.5 s doubling to 10 s).
+/// on a lost connection retry with backoff (0.5 s doubling to 10 s). A
+/// wrong run, protocol version or token is final.
 pub fn connect_actor(
     link: Arc<Link>,
     mut outgoing: mpsc::Receiver<v1::TrajectoryBatch>,
     url: String,
     run: String,
     actor_id: Option<u32>,
+    token: Option<String>,
     stop: Arc<AtomicBool>,
 ) -> Result<(), ClientError> {
+    let bearer: Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>> = match token {
+        Some(t) => Some(
+            format!("Bearer {t}")
+                .parse()
+                .map_err(|_| ClientError::Setup("the auth token is not valid in a gRPC header".into()))?,
+        ),
+        None => None,
+    };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
@@ -146,7 +190,7 @@ pub fn connect_actor(
             if stop.load(Ordering::Relaxed) || link.is_finished() {
                 return Ok(());
             }
-            match attempt(&link, &mut outgoing, &url, &run, &mut id, &stop).await {
+            match attempt(&link, &mut outgoing, &url, &run, &mut id, bearer.clone(), &stop).await {
                 Attempt::Done => return Ok(()),
                 Attempt::Fatal(e) => return Err(e),
                 Attempt::Retry(why, connected) => {
@@ -174,6 +218,7 @@ async fn attempt(
     url: &str,
     run: &str,
     id: &mut Option<u32>,
+    bearer: Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>,
     stop: &AtomicBool,
 ) -> Attempt {
     let endpoint = match tonic::transport::Endpoint::from_shared(url.to_string()) {
@@ -188,11 +233,17 @@ async fn attempt(
         Ok(c) => c,
         Err(e) => return Attempt::Retry(format!("cannot connect ({e})"), false),
     };
-    let mut client = LearnerClient::new(channel)
+    let present = move |mut req: Request<()>| {
+        if let Some(b) = &bearer {
+            req.metadata_mut().insert("authorization", b.clone());
+        }
+        Ok(req)
+    };
+    let mut client = LearnerClient::with_interceptor(channel, present)
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let status = |s: Status, connected| {
-        if s.code() == tonic::Code::FailedPrecondition {
+        if matches!(s.code(), tonic::Code::FailedPrecondition | tonic::Code::Unauthenticated) {
             Attempt::Fatal(ClientError::Refused {
                 url: url.to_string(),
                 message: s.message().to_string(),

@@ -45,6 +45,8 @@ pub struct Hub {
     max_queued: usize,
     /// Messages that did not decode or came from another run or version.
     pub malformed: AtomicU64,
+    /// gRPC calls refused for a missing or wrong token.
+    pub unauthenticated: AtomicU64,
 }
 
 impl Hub {
@@ -68,6 +70,7 @@ impl Hub {
             queued: AtomicUsize::new(0),
             max_queued: max_queued.max(1),
             malformed: AtomicU64::new(0),
+            unauthenticated: AtomicU64::new(0),
         };
         (Arc::new(hub), rx)
     }

@@ -66,6 +66,34 @@ pub fn check_run_name(run: &str) -> Result<(), String> {
     }
 }
 
+/// The environment variable that holds the gRPC token when no file is named.
+pub const TOKEN_ENV: &str = "CAADRL_AUTH_TOKEN";
+
+/// The shared token gRPC actors present: the contents of `file` (one line;
+/// a Kubernetes Secret mounted as a file), else `$CAADRL_AUTH_TOKEN`, else
+/// none (no authentication). Tokens are 16 to 512 visible ASCII characters.
+pub fn read_token(file: Option<&std::path::Path>) -> Result<Option<String>, String> {
+    let (token, source) = match file {
+        Some(f) => (
+            std::fs::read_to_string(f).map_err(|e| format!("auth token file {}: {e}", f.display()))?,
+            f.display().to_string(),
+        ),
+        None => match std::env::var(TOKEN_ENV) {
+            Ok(t) => (t, format!("${TOKEN_ENV}")),
+            Err(_) => return Ok(None),
+        },
+    };
+    let token = token.trim_end_matches(['\n', '\r']).to_string();
+    if !(16..=512).contains(&token.len()) || !token.bytes().all(|b| b.is_ascii_graphic()) {
+        return Err(format!(
+            "auth token from {source}: use 16 to 512 visible ASCII characters (e.g. `openssl rand -hex 32`), \
+             {} characters found",
+            token.len()
+        ));
+    }
+    Ok(Some(token))
+}
+
 /// The default run name: a bare `actor` joins a bare `learner`.
 pub const DEFAULT_RUN: &str = "default";
 
@@ -87,5 +115,20 @@ mod tests {
         for bad in ["", "a/b", "a b", &"x".repeat(65)] {
             assert!(check_run_name(bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn tokens_are_read_from_a_file_and_checked() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("token");
+        std::fs::write(&f, "0123456789abcdef0123\n").unwrap();
+        assert_eq!(read_token(Some(&f)).unwrap().as_deref(), Some("0123456789abcdef0123"));
+        for bad in ["short", "has a space in it, so no", "tab\tinside0123456789"] {
+            std::fs::write(&f, bad).unwrap();
+            let e = read_token(Some(&f)).unwrap_err();
+            assert!(e.contains("16 to 512 visible ASCII"), "{e}");
+        }
+        let e = read_token(Some(&dir.path().join("missing"))).unwrap_err();
+        assert!(e.contains("auth token file"), "{e}");
     }
 }
