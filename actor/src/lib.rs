@@ -6,7 +6,7 @@
 use anyhow::{Result, bail};
 use common::actor::{WorkerId, generate_batch};
 use common::model::Backend;
-use common::transport::{DEFAULT_RUN, Link, check_run_name, grpc, ipc, read_token};
+use common::transport::{DEFAULT_RUN, Link, check_run_name, grpc, ipc, read_pem, read_token};
 use common::wire::batch_to_wire;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -34,6 +34,19 @@ pub struct ActorOptions {
     /// when set). Kept off the command line, where `ps` would show it.
     #[arg(long, value_name = "FILE")]
     pub auth_token_file: Option<PathBuf>,
+    /// gRPC over TLS (an https:// --learner URL): the CA certificate (PEM)
+    /// that signed the learner's certificate.
+    #[arg(long, value_name = "FILE")]
+    pub tls_ca: Option<PathBuf>,
+    /// Mutual TLS: this actor's certificate (PEM), signed by the CA the learner trusts.
+    #[arg(long, value_name = "FILE", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// Mutual TLS: this actor's private key (PEM).
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// TLS: the name the learner's certificate carries, when it is not the URL's host.
+    #[arg(long, value_name = "NAME")]
+    pub tls_domain: Option<String>,
     /// Exit when the parent process does (used by `learner --actors N`).
     #[arg(long, hide = true)]
     pub exit_with_parent: bool,
@@ -73,9 +86,15 @@ pub fn run(opts: &ActorOptions, stop: Arc<AtomicBool>) -> Result<ActorReport> {
             })
         }
         Some(url) => {
-            let token = read_token(opts.auth_token_file.as_deref()).map_err(anyhow::Error::msg)?;
-            let (l, url, run, id, s) = (link.clone(), url.clone(), opts.run.clone(), opts.id, stop.clone());
-            std::thread::spawn(move || grpc::connect_actor(l, outgoing, url, run, id, token, s).map_err(Into::into))
+            let client = grpc::ClientOptions {
+                url: url.clone(),
+                run: opts.run.clone(),
+                actor_id: opts.id,
+                token: read_token(opts.auth_token_file.as_deref()).map_err(anyhow::Error::msg)?,
+                tls: client_tls(opts)?,
+            };
+            let (l, s) = (link.clone(), stop.clone());
+            std::thread::spawn(move || grpc::connect_actor(l, outgoing, client, s).map_err(Into::into))
         }
     };
     let where_ = opts
@@ -142,6 +161,26 @@ pub fn run(opts: &ActorOptions, stop: Arc<AtomicBool>) -> Result<ActorReport> {
 
 /// `--learner` must name a host and port: a typo should fail here, not
 /// retry forever.
+/// The TLS options read, or `None` without --tls-ca.
+fn client_tls(opts: &ActorOptions) -> Result<Option<grpc::ClientTls>> {
+    let Some(ca) = &opts.tls_ca else {
+        if opts.tls_cert.is_some() {
+            bail!("--tls-cert needs --tls-ca (the CA that signed the learner's certificate)");
+        }
+        return Ok(None);
+    };
+    let pem = |what: &str, p: &PathBuf| read_pem(what, p).map_err(anyhow::Error::msg);
+    let identity = match (&opts.tls_cert, &opts.tls_key) {
+        (Some(c), Some(k)) => Some((pem("--tls-cert", c)?, pem("--tls-key", k)?)),
+        _ => None,
+    };
+    Ok(Some(grpc::ClientTls {
+        ca_pem: pem("--tls-ca", ca)?,
+        identity,
+        domain: opts.tls_domain.clone(),
+    }))
+}
+
 fn check_url(url: &str) -> Result<()> {
     let rest = url
         .strip_prefix("http://")
@@ -152,7 +191,7 @@ fn check_url(url: &str) -> Result<()> {
         .rsplit_once(':')
         .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
     if !ok {
-        bail!("--learner `{url}`: expected http://HOST:PORT, e.g. http://10.0.0.5:50051");
+        bail!("--learner `{url}`: expected http://HOST:PORT (or https:// with --tls-ca), e.g. http://10.0.0.5:50051");
     }
     Ok(())
 }

@@ -99,10 +99,22 @@ fn main() {
         } else {
             let listener = rt.block_on(tokio::net::TcpListener::bind("127.0.0.1:0")).unwrap();
             let url = format!("http://{}", listener.local_addr().unwrap());
-            rt.spawn(grpc::serve(hub.clone(), listener, std::future::pending()));
-            let (l, r, s) = (link.clone(), run.clone(), stop.clone());
+            rt.spawn(grpc::serve(
+                hub.clone(),
+                listener,
+                grpc::ServeOptions::default(),
+                std::future::pending(),
+            ));
+            let opts = grpc::ClientOptions {
+                url,
+                run: run.clone(),
+                actor_id: Some(0),
+                token: None,
+                tls: None,
+            };
+            let (l, s) = (link.clone(), stop.clone());
             threads.push(std::thread::spawn(move || {
-                let _ = grpc::connect_actor(l, outgoing, url, r, Some(0), s);
+                let _ = grpc::connect_actor(l, outgoing, opts, s);
             }));
         }
         let wait = |version: u64| {

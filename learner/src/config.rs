@@ -53,12 +53,25 @@ pub struct ServeConfig {
     pub eval_every: u64,
     /// Continue from LOG_DIR/checkpoint.
     pub resume: bool,
+    /// Continue from LOG_DIR/checkpoint when there is one, else start fresh
+    /// (what a restarted container wants).
+    pub resume_if_present: bool,
     /// Share of learner steps whose trained trajectories go to the MCAP log
     /// (1: all, which `learner replay --retrain` needs; 0: none).
     pub episode_sampling: f64,
     /// A file holding the token gRPC actors must present (default:
     /// $CAADRL_AUTH_TOKEN when set; otherwise gRPC is open to anyone who can reach it).
     pub auth_token_file: Option<PathBuf>,
+    /// TLS on the gRPC port: the learner's certificate chain (PEM); with `tls_key`.
+    pub tls_cert: Option<PathBuf>,
+    /// TLS: the learner's private key (PEM).
+    pub tls_key: Option<PathBuf>,
+    /// Mutual TLS: admit only actors whose certificate this CA (PEM) signed.
+    pub tls_client_ca: Option<PathBuf>,
+    /// gRPC actors served at once; more are told to retry (they back off and wait for a slot).
+    pub max_actors: usize,
+    /// The largest gRPC message either way, in MiB (weights of the default model: 7.6 MB).
+    pub max_message_mib: usize,
 }
 
 impl Default for ServeConfig {
@@ -86,8 +99,14 @@ impl Default for ServeConfig {
             validate: None,
             eval_every: 0,
             resume: false,
+            resume_if_present: false,
             episode_sampling: 1.0,
             auth_token_file: None,
+            tls_cert: None,
+            tls_key: None,
+            tls_client_ca: None,
+            max_actors: 256,
+            max_message_mib: 256,
         }
     }
 }
@@ -148,6 +167,10 @@ pub struct ServeArgs {
     /// Continue from LOG_DIR/checkpoint (weights, optimiser, step, seed).
     #[arg(long)]
     pub resume: bool,
+    /// Continue from LOG_DIR/checkpoint when there is one, else start fresh:
+    /// the same command then serves a first start and every restart.
+    #[arg(long)]
+    pub resume_if_present: bool,
     /// Seed of the weights and of every actor's streams. [default: 1]
     #[arg(long)]
     pub seed: Option<u64>,
@@ -170,11 +193,30 @@ pub struct ServeArgs {
     /// (1 keeps all, which `learner replay --retrain` needs). [default: 1]
     #[arg(long, value_name = "RATE")]
     pub episode_sampling: Option<f64>,
+    /// Check the configuration (file and flags), print it as TOML, and exit.
+    #[arg(long)]
+    pub print_config: bool,
     /// A file holding the token gRPC actors must present as `authorization:
     /// Bearer TOKEN` (16-512 visible ASCII characters). Default:
     /// $CAADRL_AUTH_TOKEN when set, else no authentication.
     #[arg(long, value_name = "FILE")]
     pub auth_token_file: Option<PathBuf>,
+    /// Serve gRPC over TLS with this certificate chain (PEM); needs --tls-key.
+    /// Actors then use https:// and --tls-ca.
+    #[arg(long, value_name = "FILE")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key (PEM) of --tls-cert.
+    #[arg(long, value_name = "FILE")]
+    pub tls_key: Option<PathBuf>,
+    /// Mutual TLS: admit only actors presenting a certificate this CA (PEM) signed.
+    #[arg(long, value_name = "FILE")]
+    pub tls_client_ca: Option<PathBuf>,
+    /// gRPC actors served at once; more are told to retry. [default: 256]
+    #[arg(long)]
+    pub max_actors: Option<usize>,
+    /// The largest gRPC message either way, in MiB. [default: 256]
+    #[arg(long, value_name = "MIB")]
+    pub max_message_mib: Option<usize>,
 }
 
 impl ServeArgs {
@@ -190,7 +232,8 @@ impl ServeArgs {
         take!(port => port, bind => bind, problem => problem, batch_size => batch_size,
               actor_batch => actor_batch, max_staleness => max_staleness, run => run,
               actors => actors, workers_per_actor => workers_per_actor, seed => seed,
-              checkpoint_every => checkpoint_every, eval_every => eval_every);
+              checkpoint_every => checkpoint_every, eval_every => eval_every,
+              max_actors => max_actors, max_message_mib => max_message_mib);
         if self.max_steps.is_some() {
             c.max_steps = self.max_steps;
         }
@@ -206,8 +249,15 @@ impl ServeArgs {
         if self.log_dir.is_some() {
             c.log_dir = self.log_dir.clone();
         }
-        if self.auth_token_file.is_some() {
-            c.auth_token_file = self.auth_token_file.clone();
+        for (flag, field) in [
+            (&self.auth_token_file, &mut c.auth_token_file),
+            (&self.tls_cert, &mut c.tls_cert),
+            (&self.tls_key, &mut c.tls_key),
+            (&self.tls_client_ca, &mut c.tls_client_ca),
+        ] {
+            if flag.is_some() {
+                *field = flag.clone();
+            }
         }
         if self.actor_bin.is_some() {
             c.actor_bin = self.actor_bin.clone();
@@ -225,6 +275,7 @@ impl ServeArgs {
             c.model = serde_json::from_str(json).context("--model: not a policy configuration")?;
         }
         c.resume |= self.resume;
+        c.resume_if_present |= self.resume_if_present;
         c.check()?;
         Ok(c)
     }
@@ -276,7 +327,46 @@ impl ServeConfig {
         {
             bail!("validate: {} is not a file", v.display());
         }
+        if self.max_actors == 0 {
+            bail!("max_actors must be at least 1");
+        }
+        if !(1..=2047).contains(&self.max_message_mib) {
+            bail!(
+                "max_message_mib must be between 1 and 2047, not {}",
+                self.max_message_mib
+            );
+        }
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            bail!("tls_cert and tls_key go together (the certificate and its private key)");
+        }
+        if self.tls_client_ca.is_some() && self.tls_cert.is_none() {
+            bail!("tls_client_ca (mutual TLS) needs tls_cert and tls_key");
+        }
         Ok(())
+    }
+
+    /// Whom gRPC admits, and how much: the token and TLS files read.
+    pub fn grpc_options(&self) -> Result<common::transport::grpc::ServeOptions> {
+        use common::transport::{grpc::ServerTls, read_pem, read_token};
+        let pem = |what: &str, p: &Path| read_pem(what, p).map_err(anyhow::Error::msg);
+        let tls = match (&self.tls_cert, &self.tls_key) {
+            (Some(c), Some(k)) => Some(ServerTls {
+                cert_pem: pem("tls_cert", c)?,
+                key_pem: pem("tls_key", k)?,
+                client_ca_pem: self
+                    .tls_client_ca
+                    .as_deref()
+                    .map(|p| pem("tls_client_ca", p))
+                    .transpose()?,
+            }),
+            _ => None,
+        };
+        Ok(common::transport::grpc::ServeOptions {
+            token: read_token(self.auth_token_file.as_deref()).map_err(anyhow::Error::msg)?,
+            tls,
+            max_actors: self.max_actors,
+            max_message_bytes: self.max_message_mib << 20,
+        })
     }
 
     pub fn log_dir(&self) -> PathBuf {

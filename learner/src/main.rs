@@ -237,6 +237,10 @@ fn main() -> Result<()> {
 /// second Ctrl-C exits at once.
 fn serve(args: &learner::config::ServeArgs) -> Result<()> {
     let cfg = args.resolve()?;
+    if args.print_config {
+        print!("{}", toml::to_string(&cfg)?);
+        return Ok(());
+    }
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register_conditional_shutdown(sig, 130, stop.clone())?;

@@ -91,7 +91,8 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     let ckpt = log_dir.join("checkpoint");
     std::fs::create_dir_all(&log_dir).with_context(|| format!("log dir {}", log_dir.display()))?;
     let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
-    let mut learner = if cfg.resume {
+    let resume = cfg.resume || (cfg.resume_if_present && ckpt.join("state.json").exists());
+    let mut learner = if resume {
         let l = Learner::load(&ckpt, &device).context("--resume")?;
         eprintln!("learner: resumed {} at step {}", ckpt.display(), l.step);
         l
@@ -139,9 +140,16 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         .with_context(|| format!("gRPC: cannot listen on {addr} (port in use? try --port 0 for any free port)"))?;
     let grpc_address = listener.local_addr()?.to_string();
     let (shutdown_tx, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
-    let token = common::transport::read_token(cfg.auth_token_file.as_deref()).map_err(anyhow::Error::msg)?;
-    let authenticated = token.is_some();
-    let server = rt.spawn(grpc::serve(hub.clone(), listener, token, async {
+    let security = cfg.grpc_options()?;
+    let admits = match (&security.token, &security.tls) {
+        (None, None) => "",
+        (Some(_), None) => " with an auth token",
+        (None, Some(t)) if t.client_ca_pem.is_some() => " over mutual TLS",
+        (None, Some(_)) => " over TLS",
+        (Some(_), Some(t)) if t.client_ca_pem.is_some() => " over mutual TLS with an auth token",
+        (Some(_), Some(_)) => " over TLS with an auth token",
+    };
+    let server = rt.spawn(grpc::serve(hub.clone(), listener, security, async {
         let _ = shutdown_rx.await;
     }));
     let ipc_stop = Arc::new(AtomicBool::new(false));
@@ -151,7 +159,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
          shared memory for local actors (actor --run {0}); logs in {}",
         cfg.run,
         cfg.problem,
-        if authenticated { " with an auth token" } else { "" },
+        admits,
         log_dir.display()
     );
     let mut supervisor = if cfg.actors > 0 {
@@ -177,8 +185,8 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut metrics = std::fs::OpenOptions::new()
         .create(true)
         .write(true)
-        .append(cfg.resume)
-        .truncate(!cfg.resume)
+        .append(resume)
+        .truncate(!resume)
         .open(log_dir.join("metrics.jsonl"))?;
     let mut intake = Intake {
         n,
@@ -192,6 +200,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     let start_step = learner.step;
     let mut last_val: Option<f64> = None;
     let mut unauthenticated_logged = 0u64;
+    let mut evaluated_at: Option<u64> = None;
     let progress = Progress::new(cfg, start_step);
     let mut last_line = Instant::now();
 
@@ -293,6 +302,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
             {
                 let r = v.run(&learner);
                 last_val = Some(r.mean_cost);
+                evaluated_at = Some(learner.step);
                 log.eval(&r)?;
             }
             log.end_step()?;
@@ -322,7 +332,13 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         learner.step,
         ckpt.display()
     );
-    if !interrupted && let Some(v) = &validation {
+    // The weights at the end were validated already when the last step was
+    // an --eval-every one, or when this run trained nothing (a resume at its budget).
+    let validated = evaluated_at == Some(learner.step) || steps_this_run == 0;
+    if !interrupted
+        && !validated
+        && let Some(v) = &validation
+    {
         let r = v.run(&learner);
         last_val = Some(r.mean_cost);
         log.eval(&r)?;

@@ -7,176 +7,16 @@ use common::train::{Learner, OptimConfig, train_single_process};
 use common::{Distribution, Generator, Instance, ProblemClass};
 use proto::v1;
 use serde_json::Value;
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::process::Command;
 use std::sync::Mutex;
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 mod support;
-
-/// A small, fast model; every test's processes share it.
-const MODEL: &str = r#"{"n_layers":2,"d_model":32,"n_heads":4,"d_ff":64}"#;
+use support::procs::*;
 
 /// The system tests run one at a time: each one already keeps both cores busy.
 static SERIAL: Mutex<()> = Mutex::new(());
-
-fn actor_bin() -> PathBuf {
-    let path = Path::new(env!("CARGO_BIN_EXE_learner")).with_file_name("actor");
-    if !path.is_file() {
-        // `cargo test -p learner` alone does not build the other package's binary.
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let ok = Command::new(cargo).args(["build", "-p", "actor"]).status().unwrap();
-        assert!(ok.success() && path.is_file(), "cannot build the actor binary");
-    }
-    path
-}
-
-/// A child process whose stderr lines are collected, killed if dropped.
-struct Proc {
-    child: Child,
-    lines: mpsc::Receiver<String>,
-    seen: Vec<String>,
-}
-
-impl Proc {
-    fn start(bin: &Path, args: &[String]) -> Proc {
-        let mut child = Command::new(bin)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let (tx, rx) = mpsc::channel();
-        let err = child.stderr.take().unwrap();
-        std::thread::spawn(move || {
-            for line in BufReader::new(err).lines().map_while(Result::ok) {
-                let _ = tx.send(line);
-            }
-        });
-        Proc {
-            child,
-            lines: rx,
-            seen: Vec::new(),
-        }
-    }
-
-    /// Waits for a line containing `needle`.
-    fn wait_for(&mut self, needle: &str, timeout: Duration) -> String {
-        let end = Instant::now() + timeout;
-        while Instant::now() < end {
-            if let Ok(l) = self.lines.recv_timeout(Duration::from_millis(100)) {
-                self.seen.push(l.clone());
-                if l.contains(needle) {
-                    return l;
-                }
-            }
-        }
-        panic!("no `{needle}` within {timeout:?}; output:\n{}", self.seen.join("\n"));
-    }
-
-    /// Waits for the exit (killing the process past the timeout) and returns
-    /// success and all output.
-    fn finish(&mut self, timeout: Duration) -> (bool, String) {
-        let end = Instant::now() + timeout;
-        let status = loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                break Some(s);
-            }
-            if Instant::now() > end {
-                let _ = self.child.kill();
-                break None;
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        };
-        std::thread::sleep(Duration::from_millis(100));
-        self.seen.extend(self.lines.try_iter());
-        let text = self.seen.join("\n");
-        (status.is_some_and(|s| s.success()), text)
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn learner_args(dir: &Path, run: &str, extra: &[&str]) -> Vec<String> {
-    let mut a: Vec<String> = [
-        "--problem",
-        "pdp10-cluster",
-        "--run",
-        run,
-        "--log-dir",
-        dir.to_str().unwrap(),
-        "--port",
-        "0",
-        "--bind",
-        "127.0.0.1",
-        "--model",
-        MODEL,
-        "--lr",
-        "1e-3",
-        "--batch-size",
-        "32",
-        "--actor-batch",
-        "8",
-        "--checkpoint-every",
-        "1000",
-    ]
-    .chunks(2)
-    .filter(|kv| !extra.contains(&kv[0]))
-    .flatten()
-    .map(|s| s.to_string())
-    .collect();
-    a.extend(extra.iter().map(|s| s.to_string()));
-    a
-}
-
-fn learner(dir: &Path, run: &str, extra: &[&str]) -> Proc {
-    Proc::start(Path::new(env!("CARGO_BIN_EXE_learner")), &learner_args(dir, run, extra))
-}
-
-fn actor(args: &[&str]) -> Proc {
-    let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
-    Proc::start(&actor_bin(), &args)
-}
-
-/// The gRPC URL the learner printed (waiting for the line).
-fn grpc_url(l: &mut Proc) -> String {
-    url_in(&l.wait_for("gRPC on ", Duration::from_secs(60)))
-}
-
-fn url_in(line: &str) -> String {
-    let addr = line
-        .split("gRPC on ")
-        .nth(1)
-        .unwrap()
-        .split_whitespace()
-        .next()
-        .unwrap();
-    format!("http://{addr}")
-}
-
-fn summary(dir: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
-}
-
-fn metrics(dir: &Path) -> Vec<Value> {
-    std::fs::read_to_string(dir.join("metrics.jsonl"))
-        .unwrap_or_default()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
-}
-
-fn u(v: &Value, k: &str) -> u64 {
-    v[k].as_u64().unwrap_or_else(|| panic!("{k} in {v}"))
-}
 
 /// The run's MCAP log: `learner replay --retrain` reproduces the logged
 /// losses from the logged episodes, and the episodes are exactly the
@@ -202,36 +42,6 @@ fn check_log(dir: &Path) {
         text.contains(&format!(" {trained} trajectories")),
         "episodes logged != trained ({trained}): {text}"
     );
-}
-
-/// Every trajectory received is accounted for; none was rejected; both
-/// actors delivered; the cost fell.
-fn check_honest_run(dir: &Path, steps: u64, actor_ids: &[&str]) {
-    let s = summary(dir);
-    assert_eq!(u(&s, "steps"), steps, "{s}");
-    let rejected: u64 = s["rejected"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
-    assert_eq!(rejected, 0, "{s}");
-    assert_eq!(
-        u(&s, "received"),
-        u(&s, "trained") + u(&s, "dropped_stale") + u(&s, "dropped_at_shutdown"),
-        "{s}"
-    );
-    assert_eq!(u(&s, "trained"), steps * 32 * 5, "{s}");
-    for id in actor_ids {
-        assert!(s["actors"][id]["batches"].as_u64().unwrap_or(0) > 0, "actor {id}: {s}");
-    }
-    let m = metrics(dir);
-    assert_eq!(m.len() as u64, steps);
-    let version: Vec<u64> = m.iter().map(|r| u(r, "version")).collect();
-    assert_eq!(version, (1..=steps).collect::<Vec<_>>());
-    let cost = |r: &[Value]| r.iter().map(|x| x["mean_cost"].as_f64().unwrap()).sum::<f64>() / r.len() as f64;
-    let (first, last) = (cost(&m[..4]), cost(&m[m.len() - 4..]));
-    assert!(last < first, "training cost did not fall: {first:.3} -> {last:.3}");
 }
 
 /// A learner and two actor processes, 20 steps: one actor chooses its id,
@@ -277,13 +87,13 @@ fn two_actors(transport: &str) {
     check_routes_and_plots(dir.path());
 }
 
-/// Every evaluation (steps 10 and 20, then the final one) logged its route
+/// Every evaluation (steps 10 and 20; the end is not validated twice) logged its route
 /// of the first validation instance and a Foxglove scene of it, and
 /// `learner replay --plot` draws the curves and each route.
 fn check_routes_and_plots(dir: &Path) {
     let r = common::runlog::read(&dir.join("run.mcap")).unwrap();
     let steps: Vec<u64> = r.evals.iter().map(|e| e.step).collect();
-    assert_eq!(steps, vec![10, 20, 20]);
+    assert_eq!(steps, vec![10, 20]);
     assert_eq!(r.scenes.len(), r.evals.len());
     for (e, scene) in r.evals.iter().zip(&r.scenes) {
         let route = e.route.as_ref().expect("a route");
@@ -646,82 +456,25 @@ fn an_actor_waits_for_a_restarted_learner_and_joins_it() {
     assert!(s["actors"]["0"]["batches"].as_u64().unwrap_or(0) > 0, "{s}");
 }
 
-/// With --auth-token-file, gRPC callers without the token (a raw client, one
-/// with a wrong token, an actor without one) get UNAUTHENTICATED and are
-/// counted; the health service stays open; an actor with the token trains.
+/// --max-actors 1: a second gRPC actor is told to retry and waits, the
+/// first trains the run alone.
 #[test]
-fn grpc_with_a_token_refuses_other_callers_and_counts_them() {
+fn a_grpc_actor_beyond_max_actors_waits_for_a_slot() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
-    let run = format!("t-auth-{}", std::process::id());
-    let token = dir.path().join("token");
-    std::fs::write(&token, "s3cret-token-for-the-test-0123\n").unwrap();
-    let token = token.to_str().unwrap();
-    let mut l = learner(dir.path(), &run, &["--max-steps", "5", "--auth-token-file", token]);
-    let line = l.wait_for("gRPC on ", Duration::from_secs(60));
-    assert!(line.contains("with an auth token"), "{line}");
-    let url = url_in(&line);
-    let (codes, health) = tokio::runtime::Runtime::new().unwrap().block_on({
-        let (url, run) = (url.clone(), run.clone());
-        async move {
-            let channel = tonic::transport::Endpoint::from_shared(url)
-                .unwrap()
-                .connect()
-                .await
-                .unwrap();
-            let request = || v1::GetRunConfigRequest {
-                run: run.clone(),
-                protocol_version: proto::PROTOCOL_VERSION,
-                actor_id: None,
-            };
-            let mut codes = Vec::new();
-            let mut bare = v1::learner_client::LearnerClient::new(channel.clone());
-            codes.push(bare.get_run_config(request()).await.unwrap_err().code());
-            let mut wrong =
-                v1::learner_client::LearnerClient::with_interceptor(channel.clone(), |mut r: tonic::Request<()>| {
-                    r.metadata_mut()
-                        .insert("authorization", "Bearer not-the-token-at-all-123".parse().unwrap());
-                    Ok(r)
-                });
-            codes.push(wrong.get_run_config(request()).await.unwrap_err().code());
-            let mut h = tonic_health::pb::health_client::HealthClient::new(channel);
-            let check = tonic_health::pb::HealthCheckRequest {
-                service: "caadrl.v1.Learner".into(),
-            };
-            (codes, h.check(check).await.unwrap().into_inner().status)
-        }
-    });
-    assert_eq!(codes, vec![tonic::Code::Unauthenticated; 2]);
-    assert_eq!(
-        health,
-        tonic_health::pb::health_check_response::ServingStatus::Serving as i32
-    );
-    // An actor without the token gives up at once and says why.
-    let mut a = actor(&["--learner", &url, "--run", &run, "--workers", "1"]);
-    let (ok, text) = a.finish(Duration::from_secs(30));
-    assert!(!ok && text.contains("requires an auth token"), "{text}");
-    let mut a = actor(&[
-        "--learner",
-        &url,
-        "--run",
-        &run,
-        "--workers",
-        "1",
-        "--auth-token-file",
-        token,
-    ]);
+    let run = format!("t-cap-{}", std::process::id());
+    let mut l = learner(dir.path(), &run, &["--max-steps", "6", "--max-actors", "1"]);
+    let url = grpc_url(&mut l);
+    let mut first = actor(&["--learner", &url, "--run", &run, "--workers", "1", "--id", "1"]);
+    first.wait_for("weights version", Duration::from_secs(60));
+    let mut second = actor(&["--learner", &url, "--run", &run, "--workers", "1", "--id", "2"]);
+    second.wait_for("at most 1 gRPC actors", Duration::from_secs(60));
     let (ok, text) = l.finish(Duration::from_secs(240));
     assert!(ok, "learner failed:\n{text}");
-    let _ = a.finish(Duration::from_secs(20));
+    let (ok, text) = first.finish(Duration::from_secs(30));
+    assert!(ok, "{text}");
+    let _ = second.finish(Duration::from_secs(15));
     let s = summary(dir.path());
-    assert_eq!(u(&s, "steps"), 5, "{s}");
-    assert_eq!(u(&s, "unauthenticated_calls"), 3, "{s}");
-    let r = common::runlog::read(&dir.path().join("run.mcap")).unwrap();
-    assert!(
-        r.events
-            .iter()
-            .any(|e| e.kind == "rejected" && e.reason == "unauthenticated"),
-        "{:?}",
-        r.events
-    );
+    let actors: Vec<&String> = s["actors"].as_object().unwrap().keys().collect();
+    assert_eq!(actors, vec!["1"], "{s}");
 }

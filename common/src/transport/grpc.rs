@@ -4,7 +4,9 @@
 //!
 //! With a token (`read_token`), every call to the Learner service must carry
 //! `authorization: Bearer TOKEN`; others get UNAUTHENTICATED and are counted.
-//! The health service stays open, so probes need no secret.
+//! The health service stays open, so probes need no secret. With TLS the port
+//! speaks only TLS (rustls); with a client CA too, only clients presenting a
+//! certificate signed by it complete the handshake (mutual TLS).
 
 use super::{Hub, Link, MAX_MESSAGE_BYTES, PushTally};
 use crate::wire::check_peer;
@@ -21,6 +23,7 @@ use tonic::{Request, Response, Status, Streaming};
 /// The learner's gRPC face: everything goes through the [`Hub`].
 pub struct LearnerService {
     hub: Arc<Hub>,
+    max_actors: usize,
 }
 
 fn refuse(e: impl std::fmt::Display) -> Status {
@@ -69,7 +72,13 @@ impl Learner for LearnerService {
         let r = request.into_inner();
         check_peer(r.protocol_version, &r.run, self.hub.run()).map_err(refuse)?;
         let mut watch = self.hub.watch_weights();
-        let guard = self.hub.grpc_watcher();
+        // The actor retries with backoff, so it takes a slot when one frees.
+        let guard = self.hub.grpc_watcher(self.max_actors).ok_or_else(|| {
+            Status::resource_exhausted(format!(
+                "the learner serves at most {} gRPC actors at once (its max_actors); retrying",
+                self.max_actors
+            ))
+        })?;
         let (tx, rx) = mpsc::channel(1);
         tokio::spawn(async move {
             let _guard = guard;
@@ -99,14 +108,52 @@ fn same_secret(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-/// Serves the learner and health services on `listener` until `shutdown`;
-/// with `token`, the learner service admits only callers presenting it.
+/// TLS on the learner's port (PEM): its certificate chain and key and, for
+/// mutual TLS, the CA whose client certificates it admits.
+#[derive(Clone, Debug)]
+pub struct ServerTls {
+    pub cert_pem: Vec<u8>,
+    pub key_pem: Vec<u8>,
+    pub client_ca_pem: Option<Vec<u8>>,
+}
+
+/// Whom the learner's gRPC port admits, and how much.
+#[derive(Clone, Debug)]
+pub struct ServeOptions {
+    /// The shared token every Learner call must carry.
+    pub token: Option<String>,
+    pub tls: Option<ServerTls>,
+    /// Actors watching weights at once; more are told to retry later.
+    pub max_actors: usize,
+    /// The largest message either way.
+    pub max_message_bytes: usize,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        ServeOptions {
+            token: None,
+            tls: None,
+            max_actors: 256,
+            max_message_bytes: MAX_MESSAGE_BYTES,
+        }
+    }
+}
+
+/// Serves the learner and health services on `listener` until `shutdown`,
+/// admitting callers as `opts` says.
 pub async fn serve(
     hub: Arc<Hub>,
     listener: tokio::net::TcpListener,
-    token: Option<String>,
+    opts: ServeOptions,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), tonic::transport::Error> {
+    let ServeOptions {
+        token,
+        tls,
+        max_actors,
+        max_message_bytes,
+    } = opts;
     let (reporter, health) = tonic_health::server::health_reporter();
     reporter.set_serving::<LearnerServer<LearnerService>>().await;
     let counter = hub.clone();
@@ -130,12 +177,21 @@ pub async fn serve(
         }
     };
     let service = tonic::service::interceptor::InterceptedService::new(
-        LearnerServer::new(LearnerService { hub })
-            .max_decoding_message_size(MAX_MESSAGE_BYTES)
-            .max_encoding_message_size(MAX_MESSAGE_BYTES),
+        LearnerServer::new(LearnerService { hub, max_actors })
+            .max_decoding_message_size(max_message_bytes)
+            .max_encoding_message_size(max_message_bytes),
         check,
     );
-    tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(t) = tls {
+        let mut config = tonic::transport::ServerTlsConfig::new()
+            .identity(tonic::transport::Identity::from_pem(t.cert_pem, t.key_pem));
+        if let Some(ca) = t.client_ca_pem {
+            config = config.client_ca_root(tonic::transport::Certificate::from_pem(ca));
+        }
+        builder = builder.tls_config(config)?;
+    }
+    builder
         .add_service(health)
         .add_service(service)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
@@ -157,6 +213,28 @@ enum Attempt {
     Fatal(ClientError),
 }
 
+/// The actor's TLS (PEM): the CA that signed the learner's certificate, and
+/// its own certificate and key when the learner asks for one (mutual TLS).
+#[derive(Clone, Debug, Default)]
+pub struct ClientTls {
+    pub ca_pem: Vec<u8>,
+    pub identity: Option<(Vec<u8>, Vec<u8>)>,
+    /// The name the learner's certificate must carry (default: the URL's host).
+    pub domain: Option<String>,
+}
+
+/// Where and as whom an actor connects.
+#[derive(Clone, Debug)]
+pub struct ClientOptions {
+    /// `http://HOST:PORT`, or `https://HOST:PORT` with `tls`.
+    pub url: String,
+    pub run: String,
+    /// The id to ask for (`None`: the learner assigns one).
+    pub actor_id: Option<u32>,
+    pub token: Option<String>,
+    pub tls: Option<ClientTls>,
+}
+
 /// Runs the actor's side until the run is finished or `stop` is set:
 /// fetch the config, watch weights into the link, push queued batches;
 /// on a lost connection retry with backoff (0.5 s doubling to 10 s). A
@@ -164,12 +242,27 @@ enum Attempt {
 pub fn connect_actor(
     link: Arc<Link>,
     mut outgoing: mpsc::Receiver<v1::TrajectoryBatch>,
-    url: String,
-    run: String,
-    actor_id: Option<u32>,
-    token: Option<String>,
+    opts: ClientOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<(), ClientError> {
+    let ClientOptions {
+        url,
+        run,
+        actor_id,
+        token,
+        tls,
+    } = opts;
+    match (url.starts_with("https://"), &tls) {
+        (true, None) => {
+            return Err(ClientError::Setup(format!(
+                "{url}: https needs the CA that signed the learner's certificate (--tls-ca FILE)"
+            )));
+        }
+        (false, Some(_)) => {
+            return Err(ClientError::Setup(format!("{url}: TLS options given, so use https://")));
+        }
+        _ => {}
+    }
     let bearer: Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>> = match token {
         Some(t) => Some(
             format!("Bearer {t}")
@@ -190,7 +283,13 @@ pub fn connect_actor(
             if stop.load(Ordering::Relaxed) || link.is_finished() {
                 return Ok(());
             }
-            match attempt(&link, &mut outgoing, &url, &run, &mut id, bearer.clone(), &stop).await {
+            let who = Who {
+                url: &url,
+                run: &run,
+                bearer: bearer.clone(),
+                tls: tls.as_ref(),
+            };
+            match attempt(&link, &mut outgoing, &who, &mut id, &stop).await {
                 Attempt::Done => return Ok(()),
                 Attempt::Fatal(e) => return Err(e),
                 Attempt::Retry(why, connected) => {
@@ -212,16 +311,23 @@ pub fn connect_actor(
     })
 }
 
+/// One connection attempt's fixed inputs.
+struct Who<'a> {
+    url: &'a str,
+    run: &'a str,
+    bearer: Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>,
+    tls: Option<&'a ClientTls>,
+}
+
 async fn attempt(
     link: &Link,
     outgoing: &mut mpsc::Receiver<v1::TrajectoryBatch>,
-    url: &str,
-    run: &str,
+    who: &Who<'_>,
     id: &mut Option<u32>,
-    bearer: Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>,
     stop: &AtomicBool,
 ) -> Attempt {
-    let endpoint = match tonic::transport::Endpoint::from_shared(url.to_string()) {
+    let (url, run, bearer) = (who.url, who.run, who.bearer.clone());
+    let mut endpoint = match tonic::transport::Endpoint::from_shared(url.to_string()) {
         Ok(e) => e.connect_timeout(Duration::from_secs(5)),
         Err(e) => {
             return Attempt::Fatal(ClientError::Setup(format!(
@@ -229,6 +335,20 @@ async fn attempt(
             )));
         }
     };
+    if let Some(t) = who.tls {
+        let mut config =
+            tonic::transport::ClientTlsConfig::new().ca_certificate(tonic::transport::Certificate::from_pem(&t.ca_pem));
+        if let Some((cert, key)) = &t.identity {
+            config = config.identity(tonic::transport::Identity::from_pem(cert, key));
+        }
+        if let Some(d) = &t.domain {
+            config = config.domain_name(d.clone());
+        }
+        endpoint = match endpoint.tls_config(config) {
+            Ok(e) => e,
+            Err(e) => return Attempt::Fatal(ClientError::Setup(format!("TLS: {e}"))),
+        };
+    }
     let channel = match endpoint.connect().await {
         Ok(c) => c,
         Err(e) => return Attempt::Retry(format!("cannot connect ({e})"), false),

@@ -155,10 +155,14 @@ impl Hub {
         self.weights.subscribe()
     }
 
-    /// Counts an open gRPC weights stream until the guard drops.
-    pub fn grpc_watcher(self: &Arc<Self>) -> WatcherGuard {
-        self.grpc_watchers.fetch_add(1, Ordering::Relaxed);
-        WatcherGuard(self.clone())
+    /// Counts an open gRPC weights stream until the guard drops; `None` when
+    /// `cap` streams are open already.
+    pub fn grpc_watcher(self: &Arc<Self>, cap: usize) -> Option<WatcherGuard> {
+        if self.grpc_watchers.fetch_add(1, Ordering::Relaxed) >= cap {
+            self.grpc_watchers.fetch_sub(1, Ordering::Relaxed);
+            return None;
+        }
+        Some(WatcherGuard(self.clone()))
     }
 
     /// Marks the run finished: the last weights go out with `finished` set,

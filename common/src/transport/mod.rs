@@ -94,6 +94,18 @@ pub fn read_token(file: Option<&std::path::Path>) -> Result<Option<String>, Stri
     Ok(Some(token))
 }
 
+/// Reads a PEM file named by option `what`, saying which one when it cannot.
+pub fn read_pem(what: &str, path: &std::path::Path) -> Result<Vec<u8>, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("{what} {}: {e}", path.display()))?;
+    if !bytes.windows(11).any(|w| w == b"-----BEGIN ") {
+        return Err(format!(
+            "{what} {}: not a PEM file (no -----BEGIN line)",
+            path.display()
+        ));
+    }
+    Ok(bytes)
+}
+
 /// The default run name: a bare `actor` joins a bare `learner`.
 pub const DEFAULT_RUN: &str = "default";
 

@@ -1,6 +1,9 @@
 //! Helpers shared by the learner's integration tests.
+#![allow(dead_code)] // each test crate uses a different part
 
 use std::path::PathBuf;
+
+pub mod procs;
 
 /// The shared instance sets (`CAADRL_DATA_DIR`, else `../shared/data` beside the repository).
 pub fn data_dir() -> PathBuf {

@@ -1,0 +1,203 @@
+//! Real processes for the system tests: a learner and actors started with
+//! their stderr collected, and what they leave behind read back.
+
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+/// A small, fast model; every test's processes share it.
+pub const MODEL: &str = r#"{"n_layers":2,"d_model":32,"n_heads":4,"d_ff":64}"#;
+
+pub fn actor_bin() -> PathBuf {
+    static BUILT: std::sync::Once = std::sync::Once::new();
+    let path = Path::new(env!("CARGO_BIN_EXE_learner")).with_file_name("actor");
+    // `cargo test -p learner` alone neither builds nor refreshes the other
+    // package's binary; a stale actor would test old code. A no-op when fresh.
+    BUILT.call_once(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let ok = Command::new(cargo)
+            .args(["build", "-q", "-p", "actor"])
+            .status()
+            .unwrap();
+        assert!(ok.success() && path.is_file(), "cannot build the actor binary");
+    });
+    path
+}
+
+/// A child process whose stderr lines are collected, killed if dropped.
+pub struct Proc {
+    pub child: Child,
+    lines: mpsc::Receiver<String>,
+    pub seen: Vec<String>,
+}
+
+impl Proc {
+    pub fn start(bin: &Path, args: &[String]) -> Proc {
+        let mut child = Command::new(bin)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (tx, rx) = mpsc::channel();
+        let err = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                let _ = tx.send(line);
+            }
+        });
+        Proc {
+            child,
+            lines: rx,
+            seen: Vec::new(),
+        }
+    }
+
+    /// Waits for a line containing `needle`.
+    pub fn wait_for(&mut self, needle: &str, timeout: Duration) -> String {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Ok(l) = self.lines.recv_timeout(Duration::from_millis(100)) {
+                self.seen.push(l.clone());
+                if l.contains(needle) {
+                    return l;
+                }
+            }
+        }
+        panic!("no `{needle}` within {timeout:?}; output:\n{}", self.seen.join("\n"));
+    }
+
+    /// Waits for the exit (killing the process past the timeout) and returns
+    /// success and all output.
+    pub fn finish(&mut self, timeout: Duration) -> (bool, String) {
+        let end = Instant::now() + timeout;
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break Some(s);
+            }
+            if Instant::now() > end {
+                let _ = self.child.kill();
+                break None;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        std::thread::sleep(Duration::from_millis(100));
+        self.seen.extend(self.lines.try_iter());
+        let text = self.seen.join("\n");
+        (status.is_some_and(|s| s.success()), text)
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub fn learner_args(dir: &Path, run: &str, extra: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> = [
+        "--problem",
+        "pdp10-cluster",
+        "--run",
+        run,
+        "--log-dir",
+        dir.to_str().unwrap(),
+        "--port",
+        "0",
+        "--bind",
+        "127.0.0.1",
+        "--model",
+        MODEL,
+        "--lr",
+        "1e-3",
+        "--batch-size",
+        "32",
+        "--actor-batch",
+        "8",
+        "--checkpoint-every",
+        "1000",
+    ]
+    .chunks(2)
+    .filter(|kv| !extra.contains(&kv[0]))
+    .flatten()
+    .map(|s| s.to_string())
+    .collect();
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a
+}
+
+pub fn learner(dir: &Path, run: &str, extra: &[&str]) -> Proc {
+    Proc::start(Path::new(env!("CARGO_BIN_EXE_learner")), &learner_args(dir, run, extra))
+}
+
+pub fn actor(args: &[&str]) -> Proc {
+    let args: Vec<String> = args.iter().map(|s| s.to_string()).collect();
+    Proc::start(&actor_bin(), &args)
+}
+
+/// The gRPC URL the learner printed (waiting for the line).
+pub fn grpc_url(l: &mut Proc) -> String {
+    url_in(&l.wait_for("gRPC on ", Duration::from_secs(60)))
+}
+
+pub fn url_in(line: &str) -> String {
+    let addr = line
+        .split("gRPC on ")
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap();
+    format!("http://{addr}")
+}
+
+pub fn summary(dir: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+pub fn metrics(dir: &Path) -> Vec<Value> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+pub fn u(v: &Value, k: &str) -> u64 {
+    v[k].as_u64().unwrap_or_else(|| panic!("{k} in {v}"))
+}
+
+/// Every trajectory received is accounted for; none was rejected; both
+/// actors delivered; the cost fell.
+pub fn check_honest_run(dir: &Path, steps: u64, actor_ids: &[&str]) {
+    let s = summary(dir);
+    assert_eq!(u(&s, "steps"), steps, "{s}");
+    let rejected: u64 = s["rejected"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(rejected, 0, "{s}");
+    assert_eq!(
+        u(&s, "received"),
+        u(&s, "trained") + u(&s, "dropped_stale") + u(&s, "dropped_at_shutdown"),
+        "{s}"
+    );
+    assert_eq!(u(&s, "trained"), steps * 32 * 5, "{s}");
+    for id in actor_ids {
+        assert!(s["actors"][id]["batches"].as_u64().unwrap_or(0) > 0, "actor {id}: {s}");
+    }
+    let m = metrics(dir);
+    assert_eq!(m.len() as u64, steps);
+    let version: Vec<u64> = m.iter().map(|r| u(r, "version")).collect();
+    assert_eq!(version, (1..=steps).collect::<Vec<_>>());
+    let cost = |r: &[Value]| r.iter().map(|x| x["mean_cost"].as_f64().unwrap()).sum::<f64>() / r.len() as f64;
+    let (first, last) = (cost(&m[..4]), cost(&m[m.len() - 4..]));
+    assert!(last < first, "training cost did not fall: {first:.3} -> {last:.3}");
+}
