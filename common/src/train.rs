@@ -341,18 +341,25 @@ pub fn export_policy(from: &Path, to: &Path, half: bool, device: &Device) -> Res
     write_files(to, &[("model.bpk", &model[..]), ("state.json", &state[..])])
 }
 
-/// Each file goes to a temporary name first, then is renamed, so a crash
-/// never leaves a half-written checkpoint file.
+/// Every file goes to a temporary name first; only when all are written are
+/// they renamed into place. A full disk or a crash mid-way therefore leaves
+/// the previous checkpoint whole (never a new model beside an old optimiser).
 fn write_files(dir: &Path, files: &[(&str, &[u8])]) -> Result<(), CheckpointError> {
-    for (name, bytes) in files {
-        let path = dir.join(name);
-        let tmp = dir.join(format!(".{name}.tmp"));
-        let io = |e: std::io::Error, p: &Path| CheckpointError::Io {
-            path: p.display().to_string(),
-            message: e.to_string(),
-        };
-        std::fs::write(&tmp, bytes).map_err(|e| io(e, &tmp))?;
-        std::fs::rename(&tmp, &path).map_err(|e| io(e, &path))?;
+    let io = |e: std::io::Error, p: &Path| CheckpointError::Io {
+        path: p.display().to_string(),
+        message: e.to_string(),
+    };
+    let tmp = |name: &str| dir.join(format!(".{name}.tmp"));
+    for (k, (name, bytes)) in files.iter().enumerate() {
+        if let Err(e) = std::fs::write(tmp(name), bytes) {
+            for (done, _) in &files[..=k] {
+                let _ = std::fs::remove_file(tmp(done));
+            }
+            return Err(io(e, &tmp(name)));
+        }
+    }
+    for (name, _) in files {
+        std::fs::rename(tmp(name), dir.join(name)).map_err(|e| io(e, &dir.join(name)))?;
     }
     Ok(())
 }

@@ -254,6 +254,32 @@ fn an_f16_export_halves_the_weights_and_loads_for_inference() {
     );
 }
 
+#[test]
+fn a_checkpoint_that_cannot_be_written_leaves_the_previous_one_whole() {
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let mut learner = Learner::new(&cfg, OptimConfig::default(), 2, &device());
+    let class = ProblemClass::new(4, Distribution::Cluster);
+    common::train::train_single_process(&mut learner, class, 4, 1, |_| {});
+    let dir = tempfile::tempdir().unwrap();
+    learner.save(dir.path()).unwrap();
+    let read = |n: &str| std::fs::read(dir.path().join(n)).unwrap();
+    let before = (read("model.bpk"), read("optim.bpk"), read("state.json"));
+    common::train::train_single_process(&mut learner, class, 4, 1, |_| {});
+    // The disk fills up while the second file is written.
+    std::os::unix::fs::symlink("/dev/full", dir.path().join(".optim.bpk.tmp")).unwrap();
+    let e = learner.save(dir.path()).unwrap_err().to_string();
+    assert!(e.contains(".optim.bpk.tmp"), "{e}");
+    assert_eq!((read("model.bpk"), read("optim.bpk"), read("state.json")), before);
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(left.is_empty(), "temporary files left: {left:?}");
+    assert_eq!(Learner::load(dir.path(), &device()).unwrap().step, 1);
+}
+
 fn mean_greedy_cost(policy: &common::model::Policy, insts: &[Instance]) -> f64 {
     let refs: Vec<&Instance> = insts.iter().collect();
     let batch = rollout(policy, &refs, &vec![0; refs.len()], Decode::Greedy, &mut Pcg64::seed(0));

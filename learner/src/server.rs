@@ -201,6 +201,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut last_val: Option<f64> = None;
     let mut unauthenticated_logged = 0u64;
     let mut evaluated_at: Option<u64> = None;
+    let mut failed_checkpoint: Option<Instant> = None;
     let progress = Progress::new(cfg, start_step);
     let mut last_line = Instant::now();
 
@@ -256,15 +257,39 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
             };
             writeln!(metrics, "{}", serde_json::to_string(&record)?)?;
             log.metrics(&record.to_wire())?;
-            let checkpoint = learner.step % cfg.checkpoint_every.max(1) == 0;
-            if checkpoint {
-                learner.save(&ckpt)?;
-                log.event(&v1::RunEvent {
-                    step: learner.step,
-                    kind: "checkpoint".into(),
-                    text: ckpt.display().to_string(),
-                    ..Default::default()
-                })?;
+            // A failed checkpoint (disk full, directory gone) is retried at
+            // later steps, at most every 10 s; training goes on meanwhile.
+            let due = learner.step % cfg.checkpoint_every.max(1) == 0
+                || failed_checkpoint.is_some_and(|t: Instant| t.elapsed() > Duration::from_secs(10));
+            let mut checkpoint = false;
+            if due {
+                let event = match learner.save(&ckpt) {
+                    Ok(()) => {
+                        checkpoint = true;
+                        failed_checkpoint = None;
+                        v1::RunEvent {
+                            step: learner.step,
+                            kind: "checkpoint".into(),
+                            text: ckpt.display().to_string(),
+                            ..Default::default()
+                        }
+                    }
+                    Err(e) => {
+                        eprintln!(
+                            "learner: checkpoint at step {} failed: {e}; training goes on and it is retried \
+                             (the last good checkpoint is intact)",
+                            learner.step
+                        );
+                        failed_checkpoint = Some(Instant::now());
+                        v1::RunEvent {
+                            step: learner.step,
+                            kind: "checkpoint_failed".into(),
+                            text: e.to_string(),
+                            ..Default::default()
+                        }
+                    }
+                };
+                log.event(&event)?;
             }
             log.weights(&v1::WeightsInfo {
                 version: learner.step,
@@ -323,7 +348,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         intake.receive(&hub, inb, learner.step);
     }
     intake.assembler.shutdown();
-    learner.save(&ckpt)?;
+    let ckpt = final_checkpoint(&learner, &ckpt, &cfg.run)?;
     let steps_this_run = learner.step - start_step;
     let seconds = start.elapsed().as_secs_f64();
     eprintln!(
@@ -473,6 +498,38 @@ fn take_mean(v: &mut Vec<(usize, f64)>) -> Option<f64> {
     let mean = (w > 0).then(|| v.iter().map(|x| x.0 as f64 * x.1).sum::<f64>() / w as f64);
     v.clear();
     mean
+}
+
+/// The last checkpoint: a few tries where it belongs, then a rescue
+/// directory under the system's temporary dir, so the trained state outlives
+/// an unwritable log dir. Returns where it went.
+fn final_checkpoint(learner: &Learner, ckpt: &std::path::Path, run: &str) -> Result<PathBuf> {
+    let mut last = None;
+    for attempt in 0..3 {
+        match learner.save(ckpt) {
+            Ok(()) => return Ok(ckpt.to_path_buf()),
+            Err(e) => {
+                eprintln!("learner: final checkpoint, try {}: {e}", attempt + 1);
+                last = Some(e);
+                std::thread::sleep(Duration::from_secs(1));
+            }
+        }
+    }
+    let rescue = std::env::temp_dir().join(format!("caadrl-rescue-{run}-step-{}", learner.step));
+    learner.save(&rescue).with_context(|| {
+        format!(
+            "the final checkpoint could not be written to {} ({}) nor to {}",
+            ckpt.display(),
+            last.map(|e| e.to_string()).unwrap_or_default(),
+            rescue.display()
+        )
+    })?;
+    eprintln!(
+        "learner: {} is not writable; the final checkpoint went to {} (resume from it by copying it there)",
+        ckpt.display(),
+        rescue.display()
+    );
+    Ok(rescue)
 }
 
 /// The validation set and its reference costs (FILE.ref.jsonl beside it, when there).

@@ -478,3 +478,31 @@ fn a_grpc_actor_beyond_max_actors_waits_for_a_slot() {
     let actors: Vec<&String> = s["actors"].as_object().unwrap().keys().collect();
     assert_eq!(actors, vec!["1"], "{s}");
 }
+
+/// An unwritable checkpoint directory (here a file stands where it should
+/// be): every checkpoint fails with a clear line and an MCAP event, training
+/// goes on, and the final one lands in a rescue directory.
+#[test]
+fn an_unwritable_checkpoint_dir_does_not_stop_training() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("checkpoint"), "in the way").unwrap();
+    let run = format!("t-ckfail-{}", std::process::id());
+    let mut l = learner(
+        dir.path(),
+        &run,
+        &["--actors", "1", "--max-steps", "4", "--checkpoint-every", "2"],
+    );
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "learner failed:\n{text}");
+    assert!(text.contains("checkpoint at step 2 failed"), "{text}");
+    let rescue = std::env::temp_dir().join(format!("caadrl-rescue-{run}-step-4"));
+    let state = std::fs::read_to_string(rescue.join("state.json"));
+    let _ = std::fs::remove_dir_all(&rescue);
+    assert!(state.unwrap().contains("\"step\": 4"), "{text}");
+    assert!(text.contains("the final checkpoint went to"), "{text}");
+    assert_eq!(u(&summary(dir.path()), "steps"), 4);
+    let r = common::runlog::read(&dir.path().join("run.mcap")).unwrap();
+    let failed = r.events.iter().filter(|e| e.kind == "checkpoint_failed").count();
+    assert!(failed >= 2, "{:?}", r.events);
+}

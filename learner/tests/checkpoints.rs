@@ -1,0 +1,87 @@
+//! The shipped policies: every `checkpoints/CLASS/` loads, decodes its
+//! validation set into feasible tours, and gives the greedy gap that
+//! `checkpoints/README.md` states for it (to 0.05 percentage points), so the
+//! README's figures stay measured ones.
+
+mod support;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use support::data_dir;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// (class, stated greedy gap %) from the README's table: the column headed
+/// `greedy gap %`, one row per policy named by its directory.
+fn stated() -> Vec<(String, f64)> {
+    let text = std::fs::read_to_string(root().join("checkpoints/README.md")).expect("checkpoints/README.md");
+    let rows: Vec<Vec<String>> = text
+        .lines()
+        .filter(|l| l.starts_with('|'))
+        .map(|l| l.trim_matches('|').split('|').map(|c| c.trim().to_string()).collect())
+        .collect();
+    let header = rows.first().expect("a table");
+    let col = header
+        .iter()
+        .position(|h| h == "greedy gap %")
+        .expect("a `greedy gap %` column");
+    rows.iter()
+        .skip(2)
+        .filter(|r| r.len() > col)
+        .map(|r| {
+            let class = r[0].trim_matches('`').to_string();
+            let gap = r[col]
+                .parse()
+                .unwrap_or_else(|_| panic!("{class}: `{}` is not a number", r[col]));
+            (class, gap)
+        })
+        .collect()
+}
+
+#[test]
+fn every_shipped_policy_gives_the_greedy_gap_the_readme_states() {
+    let table = stated();
+    let mut shipped: Vec<String> = std::fs::read_dir(root().join("checkpoints"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("model.bpk").is_file())
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .collect();
+    shipped.sort();
+    let mut listed: Vec<String> = table.iter().map(|t| t.0.clone()).collect();
+    listed.sort();
+    assert_eq!(shipped, listed, "checkpoints/ and its README's table disagree");
+    for (class, gap) in &table {
+        let dir = root().join("checkpoints").join(class);
+        let data = data_dir().join(format!("{class}-v.jsonl"));
+        let out = tempfile::NamedTempFile::new().unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_learner"))
+            .args(["eval", "--solver", "model", "--decode", "greedy", "--checkpoint"])
+            .arg(&dir)
+            .arg("--data")
+            .arg(&data)
+            .arg("--out")
+            .arg(out.path())
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{class}: {text}");
+        let insts = common::data::read_instances(&data).unwrap().items;
+        let lines = common::data::read_solutions(out.path()).unwrap().strict().unwrap();
+        assert_eq!(lines.len(), insts.len(), "{class}");
+        for (i, l) in insts.iter().zip(&lines) {
+            common::tour::checked_cost(i, &l.tour).unwrap_or_else(|e| panic!("{class} {}: {e}", i.name));
+        }
+        let measured: f64 = text
+            .lines()
+            .find(|l| l.starts_with("mean gap"))
+            .and_then(|l| l.split_whitespace().nth(2))
+            .and_then(|g| g.parse().ok())
+            .unwrap_or_else(|| panic!("{class}: no gap in {text}"));
+        assert!(
+            (measured - gap).abs() <= 0.05,
+            "{class}: greedy gap {measured:.4} % measured, {gap} % stated in checkpoints/README.md"
+        );
+    }
+}
