@@ -124,6 +124,21 @@ pub fn summary(paths: &[PathBuf], r: &Recovered, seconds: f64) -> String {
         *reasons.entry(e.reason.as_str()).or_default() += 1;
     }
     let _ = writeln!(s, "rejected   {reasons:?} (batches)");
+    // One finished event per learner invocation (a resumed run has several).
+    for a in r.events.iter().filter_map(|e| e.accounting.as_ref()) {
+        let rejected: u64 = a.rejected.values().sum();
+        let holds = a.received == a.trained + a.dropped_stale + rejected + a.dropped_at_shutdown;
+        let _ = writeln!(
+            s,
+            "accounting received {} = trained {} + stale {} + rejected {rejected} {:?} + dropped at shutdown {} ({})",
+            a.received,
+            a.trained,
+            a.dropped_stale,
+            a.rejected,
+            a.dropped_at_shutdown,
+            if holds { "holds" } else { "DOES NOT HOLD" }
+        );
+    }
     let joined: Vec<u32> = r
         .events
         .iter()

@@ -371,10 +371,22 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     for e in intake.events.drain(..) {
         log.event(&e)?;
     }
+    let acc = &intake.assembler.accounting;
     log.event(&v1::RunEvent {
         step: learner.step,
         kind: "finished".into(),
         text: if interrupted { "interrupted" } else { "budget reached" }.into(),
+        accounting: Some(v1::Accounting {
+            received: acc.received,
+            trained: acc.trained,
+            dropped_stale: acc.dropped_stale,
+            rejected: RejectReason::ALL
+                .iter()
+                .zip(acc.rejected)
+                .map(|(r, c)| (r.name().to_string(), c))
+                .collect(),
+            dropped_at_shutdown: acc.dropped_at_shutdown,
+        }),
         ..Default::default()
     })?;
     log.finish()?;
@@ -488,6 +500,7 @@ impl Intake {
                 text: r.detail,
                 actor_id: actor,
                 reason: r.reason.name().into(),
+                ..Default::default()
             });
         }
     }

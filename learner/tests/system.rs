@@ -37,6 +37,7 @@ fn check_log(dir: &Path) {
         String::from_utf8_lossy(&o.stderr)
     );
     assert!(o.status.success() && text.contains("losses match the log"), "{text}");
+    assert!(text.contains("(holds)") && !text.contains("DOES NOT HOLD"), "{text}");
     let trained = u(&summary(dir), "trained");
     assert!(
         text.contains(&format!(" {trained} trajectories")),
@@ -239,6 +240,22 @@ fn a_dishonest_actor_is_rejected_per_reason_and_training_goes_on() {
         );
     }
     assert_eq!(s["actors"]["77"]["rejected_batches"].as_u64(), Some(4), "{s}");
+    // The MCAP log alone accounts for every trajectory, per reason.
+    let r = common::runlog::read(&dir.path().join("run.mcap")).unwrap();
+    let a = r
+        .events
+        .iter()
+        .find_map(|e| e.accounting.clone())
+        .expect("an accounting");
+    let rejected: u64 = a.rejected.values().sum();
+    assert_eq!(
+        a.received,
+        a.trained + a.dropped_stale + rejected + a.dropped_at_shutdown
+    );
+    assert_eq!(a.received, u(&s, "received"), "{s}");
+    for (reason, m) in &bad {
+        assert_eq!(a.rejected[reason.name()], m.rollouts.len() as u64, "{reason:?}");
+    }
     assert_eq!(s["actors"]["1000"]["rejected_batches"].as_u64(), Some(0), "{s}");
 }
 
