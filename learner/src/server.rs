@@ -168,18 +168,31 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         None
     };
 
-    let log_name = if learner.step == 0 {
-        "run.mcap".to_string()
-    } else {
-        format!("run-from-step-{}.mcap", learner.step)
-    };
-    let mut log = RunLog::create(&log_dir.join(log_name))?;
+    let previous_log = newest_log(&log_dir);
+    let log_name = log_name(&log_dir, learner.step);
+    let mut log = RunLog::create(&log_dir.join(&log_name))?;
     log.event(&v1::RunEvent {
         step: learner.step,
         kind: "config".into(),
         text: toml::to_string(cfg)?,
         ..Default::default()
     })?;
+    if resume {
+        let logged = forget_steps_after(&log_dir.join("metrics.jsonl"), learner.step)?;
+        let lost = logged.saturating_sub(learner.step);
+        let continues = previous_log.map_or("no earlier log".into(), |p| p.display().to_string());
+        let text = format!(
+            "continues {continues} from its checkpoint at step {}; {lost} later steps of it were lost and are redone",
+            learner.step
+        );
+        eprintln!("learner: {log_name} {text}");
+        log.event(&v1::RunEvent {
+            step: learner.step,
+            kind: "resumed".into(),
+            text,
+            ..Default::default()
+        })?;
+    }
     log.end_step()?;
     // A resumed run continues the file; a fresh one into the same dir starts it anew.
     let mut metrics = std::fs::OpenOptions::new()
@@ -511,6 +524,56 @@ fn take_mean(v: &mut Vec<(usize, f64)>) -> Option<f64> {
     let mean = (w > 0).then(|| v.iter().map(|x| x.0 as f64 * x.1).sum::<f64>() / w as f64);
     v.clear();
     mean
+}
+
+/// The newest MCAP log in `dir`, if any.
+fn newest_log(dir: &std::path::Path) -> Option<PathBuf> {
+    std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".mcap"))
+        .filter_map(|e| Some((e.metadata().ok()?.modified().ok()?, e.path())))
+        .max()
+        .map(|(_, p)| p)
+}
+
+/// `run.mcap` for a fresh run, `run-from-step-N.mcap` for a resumed one; a
+/// second resume from the same checkpoint gets `-2`, `-3`, ... rather than
+/// overwriting the log of the run that died.
+fn log_name(dir: &std::path::Path, step: u64) -> String {
+    if step == 0 {
+        return "run.mcap".into();
+    }
+    let base = format!("run-from-step-{step}");
+    (1..)
+        .map(|k| {
+            if k == 1 {
+                format!("{base}.mcap")
+            } else {
+                format!("{base}-{k}.mcap")
+            }
+        })
+        .find(|n| !dir.join(n).exists())
+        .expect("a free name")
+}
+
+/// Drops the lines of `metrics.jsonl` past the checkpoint a run resumes
+/// from (those steps are redone); returns the last step it had logged.
+fn forget_steps_after(path: &std::path::Path, step: u64) -> Result<u64> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(step);
+    };
+    let step_of = |l: &str| serde_json::from_str::<serde_json::Value>(l).ok()?["step"].as_u64();
+    let last = text.lines().filter_map(step_of).max().unwrap_or(step);
+    if last > step {
+        let kept: String = text
+            .lines()
+            .filter(|l| step_of(l).is_none_or(|s| s <= step))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        std::fs::write(path, kept).with_context(|| format!("rewriting {}", path.display()))?;
+    }
+    Ok(last)
 }
 
 /// The last checkpoint: a few tries where it belongs, then a rescue

@@ -460,10 +460,27 @@ fn an_actor_waits_for_a_restarted_learner_and_joins_it() {
     signal(l.child.id(), "-KILL");
     let _ = l.finish(Duration::from_secs(10));
     std::thread::sleep(Duration::from_millis(500));
-    let target = (checkpoint_step(dir.path()) + 4).to_string();
-    let mut l = learner(dir.path(), &run, &["--resume", "--max-steps", &target]);
+    let resumed_at = checkpoint_step(dir.path());
+    let logged = metrics(dir.path()).len() as u64;
+    let target = (resumed_at + 4).to_string();
+    let mut l = learner(dir.path(), &run, &["--resume-if-present", "--max-steps", &target]);
     let (ok, text) = l.finish(Duration::from_secs(240));
     assert!(ok, "the second learner failed:\n{text}");
+    // The work lost is what came after the checkpoint, reported; the new
+    // log names the one it continues; metrics.jsonl has each step once.
+    let lost = logged - resumed_at;
+    assert!(lost <= 2, "more than one checkpoint interval lost: {lost}");
+    let r = common::runlog::read(&dir.path().join(format!("run-from-step-{resumed_at}.mcap"))).unwrap();
+    let e = r.events.iter().find(|e| e.kind == "resumed").expect("a resumed event");
+    assert!(
+        e.text.contains("run.mcap") && e.text.contains(&format!("{lost} later steps")),
+        "{}",
+        e.text
+    );
+    let steps: Vec<u64> = metrics(dir.path()).iter().map(|m| u(m, "step")).collect();
+    assert_eq!(steps, (1..=resumed_at + 4).collect::<Vec<_>>());
+    let killed = common::runlog::read(&dir.path().join("run.mcap")).unwrap();
+    assert!(killed.truncated.is_some() && killed.metrics.len() as u64 >= logged);
     let (ok, text) = a.finish(Duration::from_secs(20));
     assert!(
         ok && text.contains("the run is finished"),

@@ -15,8 +15,21 @@ pub fn actor_bin() -> PathBuf {
     static BUILT: std::sync::Once = std::sync::Once::new();
     let path = Path::new(env!("CARGO_BIN_EXE_learner")).with_file_name("actor");
     // `cargo test -p learner` alone neither builds nor refreshes the other
-    // package's binary; a stale actor would test old code. A no-op when fresh.
+    // package's binary, and a stale actor would test old code: rebuild it
+    // when a source it is made of is newer (`cargo test --workspace` has
+    // built it already, and then nothing happens here).
+    let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let newest_source = ["actor/src", "common/src", "proto"]
+        .iter()
+        .flat_map(|d| walk(&root.join(d)))
+        .filter_map(|f| modified(&f))
+        .max();
+    let stale = modified(&path) < newest_source;
     BUILT.call_once(|| {
+        if !stale {
+            return;
+        }
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let ok = Command::new(cargo)
             .args(["build", "-q", "-p", "actor"])
@@ -200,4 +213,18 @@ pub fn check_honest_run(dir: &Path, steps: u64, actor_ids: &[&str]) {
     let cost = |r: &[Value]| r.iter().map(|x| x["mean_cost"].as_f64().unwrap()).sum::<f64>() / r.len() as f64;
     let (first, last) = (cost(&m[..4]), cost(&m[m.len() - 4..]));
     assert!(last < first, "training cost did not fall: {first:.3} -> {last:.3}");
+}
+
+/// Every file under `dir`.
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return vec![];
+    };
+    entries
+        .filter_map(|e| e.ok())
+        .flat_map(|e| {
+            let p = e.path();
+            if p.is_dir() { walk(&p) } else { vec![p] }
+        })
+        .collect()
 }
