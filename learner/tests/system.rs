@@ -540,3 +540,32 @@ fn an_unwritable_checkpoint_dir_does_not_stop_training() {
     let failed = r.events.iter().filter(|e| e.kind == "checkpoint_failed").count();
     assert!(failed >= 2, "{:?}", r.events);
 }
+
+/// Two runs on one host over shared memory: each learner hears only its own
+/// run's actor (the iceoryx2 services carry the run name).
+#[test]
+fn two_runs_on_one_host_never_exchange_data() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (da, db) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (ra, rb) = (
+        format!("t-a-{}", std::process::id()),
+        format!("t-b-{}", std::process::id()),
+    );
+    let mut la = learner(da.path(), &ra, &["--max-steps", "5"]);
+    let mut lb = learner(db.path(), &rb, &["--max-steps", "5"]);
+    la.wait_for("gRPC on", Duration::from_secs(60));
+    lb.wait_for("gRPC on", Duration::from_secs(60));
+    let mut aa = actor(&["--run", &ra, "--workers", "1", "--id", "1"]);
+    let mut ab = actor(&["--run", &rb, "--workers", "1", "--id", "2"]);
+    for (l, a) in [(&mut la, &mut aa), (&mut lb, &mut ab)] {
+        let (ok, text) = l.finish(Duration::from_secs(240));
+        assert!(ok, "learner failed:\n{text}");
+        let _ = a.finish(Duration::from_secs(20));
+    }
+    for (dir, id) in [(da.path(), "1"), (db.path(), "2")] {
+        let s = summary(dir);
+        let actors: Vec<&String> = s["actors"].as_object().unwrap().keys().collect();
+        assert_eq!(actors, vec![id], "{s}");
+        assert_eq!(u(&s, "steps"), 5, "{s}");
+    }
+}
