@@ -9,7 +9,6 @@ use crate::config::ServeConfig;
 use crate::supervisor::Supervisor;
 use anyhow::{Context, Result};
 use common::actor_batch::{Accounting, Assembler, Offer, RejectReason};
-use common::data::read_instances;
 use common::model::Backend;
 use common::rollout::{Decode, rollouts_per_instance};
 use common::runlog::RunLog;
@@ -21,10 +20,14 @@ use proto::v1;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+mod files;
+mod validation;
+use files::{final_checkpoint, forget_steps_after, log_name, newest_log};
+use validation::Validation;
 
 /// One line of `metrics.jsonl`: a learner step.
 #[derive(Clone, Debug, Serialize)]
@@ -524,158 +527,6 @@ fn take_mean(v: &mut Vec<(usize, f64)>) -> Option<f64> {
     let mean = (w > 0).then(|| v.iter().map(|x| x.0 as f64 * x.1).sum::<f64>() / w as f64);
     v.clear();
     mean
-}
-
-/// The newest MCAP log in `dir`, if any.
-fn newest_log(dir: &std::path::Path) -> Option<PathBuf> {
-    std::fs::read_dir(dir)
-        .ok()?
-        .filter_map(|e| e.ok())
-        .filter(|e| e.file_name().to_string_lossy().ends_with(".mcap"))
-        .filter_map(|e| Some((e.metadata().ok()?.modified().ok()?, e.path())))
-        .max()
-        .map(|(_, p)| p)
-}
-
-/// `run.mcap` for a fresh run, `run-from-step-N.mcap` for a resumed one; a
-/// second resume from the same checkpoint gets `-2`, `-3`, ... rather than
-/// overwriting the log of the run that died.
-fn log_name(dir: &std::path::Path, step: u64) -> String {
-    if step == 0 {
-        return "run.mcap".into();
-    }
-    let base = format!("run-from-step-{step}");
-    (1..)
-        .map(|k| {
-            if k == 1 {
-                format!("{base}.mcap")
-            } else {
-                format!("{base}-{k}.mcap")
-            }
-        })
-        .find(|n| !dir.join(n).exists())
-        .expect("a free name")
-}
-
-/// Drops the lines of `metrics.jsonl` past the checkpoint a run resumes
-/// from (those steps are redone); returns the last step it had logged.
-fn forget_steps_after(path: &std::path::Path, step: u64) -> Result<u64> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(step);
-    };
-    let step_of = |l: &str| serde_json::from_str::<serde_json::Value>(l).ok()?["step"].as_u64();
-    let last = text.lines().filter_map(step_of).max().unwrap_or(step);
-    if last > step {
-        let kept: String = text
-            .lines()
-            .filter(|l| step_of(l).is_none_or(|s| s <= step))
-            .map(|l| format!("{l}\n"))
-            .collect();
-        std::fs::write(path, kept).with_context(|| format!("rewriting {}", path.display()))?;
-    }
-    Ok(last)
-}
-
-/// The last checkpoint: a few tries where it belongs, then a rescue
-/// directory under the system's temporary dir, so the trained state outlives
-/// an unwritable log dir. Returns where it went.
-fn final_checkpoint(learner: &Learner, ckpt: &std::path::Path, run: &str) -> Result<PathBuf> {
-    let mut last = None;
-    for attempt in 0..3 {
-        match learner.save(ckpt) {
-            Ok(()) => return Ok(ckpt.to_path_buf()),
-            Err(e) => {
-                eprintln!("learner: final checkpoint, try {}: {e}", attempt + 1);
-                last = Some(e);
-                std::thread::sleep(Duration::from_secs(1));
-            }
-        }
-    }
-    let rescue = std::env::temp_dir().join(format!("caadrl-rescue-{run}-step-{}", learner.step));
-    learner.save(&rescue).with_context(|| {
-        format!(
-            "the final checkpoint could not be written to {} ({}) nor to {}",
-            ckpt.display(),
-            last.map(|e| e.to_string()).unwrap_or_default(),
-            rescue.display()
-        )
-    })?;
-    eprintln!(
-        "learner: {} is not writable; the final checkpoint went to {} (resume from it by copying it there)",
-        ckpt.display(),
-        rescue.display()
-    );
-    Ok(rescue)
-}
-
-/// The validation set and its reference costs (FILE.ref.jsonl beside it, when there).
-struct Validation {
-    path: PathBuf,
-    instances: Vec<common::Instance>,
-    refs: std::collections::HashMap<String, f64>,
-}
-
-impl Validation {
-    fn read(path: &std::path::Path) -> Result<Self> {
-        let instances = read_instances(path)?.strict()?;
-        let refs = match crate::eval::sibling_refs(path) {
-            Some(r) => common::data::read_references(&r)?
-                .strict()?
-                .into_iter()
-                .map(|x| (x.name, x.cost))
-                .collect(),
-            None => Default::default(),
-        };
-        Ok(Validation {
-            path: path.to_path_buf(),
-            instances,
-            refs,
-        })
-    }
-
-    /// Greedy multi-start decoding of the set with the current weights.
-    fn run(&self, learner: &Learner) -> v1::EvalResult {
-        let m = crate::eval::ModelOptions {
-            checkpoint: PathBuf::new(),
-            decode: Decode::Greedy,
-            augment: false,
-            seed: 0,
-            chunk: None,
-            backend: Backend::Flex,
-        };
-        let t = Instant::now();
-        let policy = learner.inference_model();
-        let recs = crate::eval::solve_with_policy(&policy, &self.instances, &m, &ProgressBar::hidden());
-        let n = recs.len().max(1) as f64;
-        let gaps: Vec<f64> = recs
-            .iter()
-            .filter_map(|r| self.refs.get(&r.name).map(|c| 100.0 * (r.cost - c) / c))
-            .collect();
-        v1::EvalResult {
-            step: learner.step,
-            dataset: self.path.display().to_string(),
-            decoding: "greedy".into(),
-            instances: recs.len() as u32,
-            mean_cost: recs.iter().map(|r| r.cost).sum::<f64>() / n,
-            mean_gap_percent: if gaps.is_empty() {
-                f64::NAN
-            } else {
-                gaps.iter().sum::<f64>() / gaps.len() as f64
-            },
-            seconds_per_instance: t.elapsed().as_secs_f64() / n,
-            // Always the first instance, so the logged routes compare step to step.
-            route: recs.first().map(|r| {
-                let inst = &self.instances[0];
-                v1::Route {
-                    instance: r.name.clone(),
-                    coords: inst.coords().iter().flat_map(|c| c.map(f64::from)).collect(),
-                    tour: r.tour.iter().map(|&v| v as u32).collect(),
-                    cost: r.cost,
-                    reference: self.refs.get(&r.name).copied().unwrap_or(f64::NAN),
-                }
-            }),
-        }
-    }
 }
 
 /// Whether step `step`'s episodes are logged at sampling rate `rate`
