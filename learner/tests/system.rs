@@ -1,16 +1,15 @@
 //! The actor-learner system as users run it: a learner process and actor
 //! processes, over shared memory and over gRPC on 127.0.0.1, bounded in time.
 
+use common::Instance;
 use common::actor_batch::RejectReason;
 use common::model::{Backend, PolicyConfig};
 use common::train::{Learner, OptimConfig, train_single_process};
-use common::{Distribution, Generator, Instance, ProblemClass};
 use proto::v1;
-use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
 use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 mod support;
 use support::procs::*;
@@ -142,45 +141,6 @@ fn learner_and_two_actor_processes_train_over_grpc() {
     two_actors("grpc");
 }
 
-/// One honest-looking batch of `count` pdp10 instances: tours that visit all
-/// pickups, then all deliveries, with their true costs.
-fn batch(run: &str, count: usize) -> (Vec<Instance>, v1::TrajectoryBatch) {
-    let insts: Vec<Instance> = Generator::new(ProblemClass::new(5, Distribution::Cluster), 99)
-        .take(count)
-        .collect();
-    let tour: Vec<usize> = (1..=10).collect();
-    let rollouts = insts
-        .iter()
-        .flat_map(|i| {
-            let cost = common::tour::tour_cost(i, &tour);
-            (0..5).map(move |_| v1::Rollout {
-                actions: (1..=10).collect(),
-                behaviour_log_prob: -3.0,
-                cost,
-            })
-        })
-        .collect();
-    let msg = v1::TrajectoryBatch {
-        protocol_version: proto::PROTOCOL_VERSION,
-        run: run.into(),
-        actor_id: 77,
-        worker_id: 0,
-        sequence: 0,
-        weights_version: 0,
-        rollouts_per_instance: 5,
-        instances: insts
-            .iter()
-            .map(|i| v1::Instance {
-                name: i.name.clone(),
-                coords: i.coords().iter().flatten().copied().collect(),
-            })
-            .collect(),
-        rollouts,
-        mean_p_stay: 0.5,
-    };
-    (insts, msg)
-}
-
 #[test]
 fn a_dishonest_actor_is_rejected_per_reason_and_training_goes_on() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -259,11 +219,6 @@ fn a_dishonest_actor_is_rejected_per_reason_and_training_goes_on() {
     assert_eq!(s["actors"]["1000"]["rejected_batches"].as_u64(), Some(0), "{s}");
 }
 
-/// A stream of the given messages for a client-streaming call.
-fn tokio_stream(v: Vec<v1::TrajectoryBatch>) -> impl tonic::IntoStreamingRequest<Message = v1::TrajectoryBatch> {
-    tokio_stream::iter(v)
-}
-
 fn grpc_url_again(l: &Proc) -> String {
     url_in(l.seen.iter().find(|x| x.contains("gRPC on ")).unwrap())
 }
@@ -337,35 +292,6 @@ fn synchronous_training_matches_the_single_process_trainer() {
     for (k, (a, b)) in system.iter().zip(&single).enumerate() {
         assert!((a - b).abs() < 1e-5, "step {k}: system {a} vs single process {b}");
     }
-}
-
-fn signal(pid: u32, sig: &str) {
-    let ok = Command::new("kill").args([sig, &pid.to_string()]).status().unwrap();
-    assert!(ok.success(), "kill {sig} {pid}");
-}
-
-fn wait_steps(dir: &Path, at_least: usize) {
-    let end = Instant::now() + Duration::from_secs(180);
-    while metrics(dir).len() < at_least {
-        assert!(Instant::now() < end, "training stalled before {at_least} steps");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-/// The step of the checkpoint in the run's log dir.
-fn checkpoint_step(dir: &Path) -> u64 {
-    let state: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoint/state.json")).unwrap()).unwrap();
-    u(&state, "step")
-}
-
-fn pid_in(line: &str) -> u32 {
-    line.split("pid ")
-        .nth(1)
-        .unwrap()
-        .trim_end_matches(')')
-        .parse()
-        .unwrap()
 }
 
 #[test]

@@ -228,3 +228,79 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
         })
         .collect()
 }
+
+/// One honest-looking batch of `count` pdp10 instances: tours that visit all
+/// pickups, then all deliveries, with their true costs.
+pub fn batch(run: &str, count: usize) -> (Vec<common::Instance>, proto::v1::TrajectoryBatch) {
+    let insts: Vec<common::Instance> =
+        common::Generator::new(common::ProblemClass::new(5, common::Distribution::Cluster), 99)
+            .take(count)
+            .collect();
+    let tour: Vec<usize> = (1..=10).collect();
+    let rollouts = insts
+        .iter()
+        .flat_map(|i| {
+            let cost = common::tour::tour_cost(i, &tour);
+            (0..5).map(move |_| proto::v1::Rollout {
+                actions: (1..=10).collect(),
+                behaviour_log_prob: -3.0,
+                cost,
+            })
+        })
+        .collect();
+    let msg = proto::v1::TrajectoryBatch {
+        protocol_version: proto::PROTOCOL_VERSION,
+        run: run.into(),
+        actor_id: 77,
+        worker_id: 0,
+        sequence: 0,
+        weights_version: 0,
+        rollouts_per_instance: 5,
+        instances: insts
+            .iter()
+            .map(|i| proto::v1::Instance {
+                name: i.name.clone(),
+                coords: i.coords().iter().flatten().copied().collect(),
+            })
+            .collect(),
+        rollouts,
+        mean_p_stay: 0.5,
+    };
+    (insts, msg)
+}
+
+/// A stream of the given messages for a client-streaming call.
+pub fn tokio_stream(
+    v: Vec<proto::v1::TrajectoryBatch>,
+) -> impl tonic::IntoStreamingRequest<Message = proto::v1::TrajectoryBatch> {
+    tokio_stream::iter(v)
+}
+
+pub fn signal(pid: u32, sig: &str) {
+    let ok = Command::new("kill").args([sig, &pid.to_string()]).status().unwrap();
+    assert!(ok.success(), "kill {sig} {pid}");
+}
+
+pub fn wait_steps(dir: &Path, at_least: usize) {
+    let end = Instant::now() + Duration::from_secs(180);
+    while metrics(dir).len() < at_least {
+        assert!(Instant::now() < end, "training stalled before {at_least} steps");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The step of the checkpoint in the run's log dir.
+pub fn checkpoint_step(dir: &Path) -> u64 {
+    let state: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("checkpoint/state.json")).unwrap()).unwrap();
+    u(&state, "step")
+}
+
+pub fn pid_in(line: &str) -> u32 {
+    line.split("pid ")
+        .nth(1)
+        .unwrap()
+        .trim_end_matches(')')
+        .parse()
+        .unwrap()
+}
