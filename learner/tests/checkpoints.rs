@@ -16,12 +16,15 @@ fn root() -> PathBuf {
 /// `greedy gap %`, one row per policy named by its directory.
 fn stated() -> Vec<(String, f64)> {
     let text = std::fs::read_to_string(root().join("checkpoints/README.md")).expect("checkpoints/README.md");
+    let cells = |l: &str| -> Vec<String> { l.trim_matches('|').split('|').map(|c| c.trim().to_string()).collect() };
+    // The table whose header has the column, down to its last row.
     let rows: Vec<Vec<String>> = text
         .lines()
-        .filter(|l| l.starts_with('|'))
-        .map(|l| l.trim_matches('|').split('|').map(|c| c.trim().to_string()).collect())
+        .skip_while(|l| !(l.starts_with('|') && cells(l).iter().any(|c| c == "greedy gap %")))
+        .take_while(|l| l.starts_with('|'))
+        .map(cells)
         .collect();
-    let header = rows.first().expect("a table");
+    let header = rows.first().expect("a table with a `greedy gap %` column");
     let col = header
         .iter()
         .position(|h| h == "greedy gap %")
