@@ -244,3 +244,53 @@ fn mutual_tls_admits_only_actors_with_a_certificate_from_the_client_ca() {
         );
     }
 }
+
+/// A gRPC peer of another protocol version or run is refused with a message
+/// naming both versions (or both runs), and the refusal is final for an actor.
+#[test]
+fn another_protocol_version_or_run_is_refused_naming_both() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-ver-{}", std::process::id());
+    let mut l = learner(dir.path(), &run, &["--max-steps", "100000"]);
+    let url = grpc_url(&mut l);
+    let refusals = tokio::runtime::Runtime::new().unwrap().block_on({
+        let (url, run) = (url.clone(), run.clone());
+        async move {
+            let mut c = v1::learner_client::LearnerClient::connect(url).await.unwrap();
+            let mut out = Vec::new();
+            for (version, r) in [
+                (proto::PROTOCOL_VERSION + 98, run.clone()),
+                (proto::PROTOCOL_VERSION, "other".into()),
+            ] {
+                let request = v1::GetRunConfigRequest {
+                    run: r,
+                    protocol_version: version,
+                    actor_id: None,
+                };
+                let s = c.get_run_config(request).await.unwrap_err();
+                out.push((s.code(), s.message().to_string()));
+            }
+            out
+        }
+    });
+    assert_eq!(refusals[0].0, tonic::Code::FailedPrecondition);
+    let ours = proto::PROTOCOL_VERSION.to_string();
+    let theirs = (proto::PROTOCOL_VERSION + 98).to_string();
+    assert!(
+        refusals[0].1.contains(&ours) && refusals[0].1.contains(&theirs),
+        "{}",
+        refusals[0].1
+    );
+    assert!(
+        refusals[1].1.contains("other") && refusals[1].1.contains(&run),
+        "{}",
+        refusals[1].1
+    );
+    let mut a = actor(&["--learner", &url, "--run", "other", "--workers", "1"]);
+    let (ok, text) = a.finish(Duration::from_secs(30));
+    assert!(!ok && text.contains("refused this actor"), "{text}");
+    signal(l.child.id(), "-TERM");
+    let (ok, text) = l.finish(Duration::from_secs(60));
+    assert!(ok, "{text}");
+}
