@@ -2,31 +2,12 @@
 //! client flooding it with batches, an actor killed twice.
 
 mod support;
-use std::path::Path;
 use std::sync::Mutex;
 use std::time::Duration;
 use support::procs::*;
 
 /// One test at a time: each keeps both cores busy.
 static SERIAL: Mutex<()> = Mutex::new(());
-
-/// The identity of the run's MCAP log: every trajectory received was
-/// trained on, dropped stale, rejected or dropped at shutdown.
-fn accounting_holds(dir: &Path) -> proto::v1::Accounting {
-    let r = common::runlog::read(&dir.join("run.mcap")).unwrap();
-    let a = r
-        .events
-        .iter()
-        .find_map(|e| e.accounting.clone())
-        .expect("an accounting");
-    let rejected: u64 = a.rejected.values().sum();
-    assert_eq!(
-        a.received,
-        a.trained + a.dropped_stale + rejected + a.dropped_at_shutdown,
-        "{a:?}"
-    );
-    a
-}
 
 /// A client streams 400 valid batches as fast as it can: the learner reads
 /// only what it has room for (backpressure, not a growing queue), trains its

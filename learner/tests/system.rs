@@ -201,17 +201,7 @@ fn a_dishonest_actor_is_rejected_per_reason_and_training_goes_on() {
     }
     assert_eq!(s["actors"]["77"]["rejected_batches"].as_u64(), Some(4), "{s}");
     // The MCAP log alone accounts for every trajectory, per reason.
-    let r = common::runlog::read(&dir.path().join("run.mcap")).unwrap();
-    let a = r
-        .events
-        .iter()
-        .find_map(|e| e.accounting.clone())
-        .expect("an accounting");
-    let rejected: u64 = a.rejected.values().sum();
-    assert_eq!(
-        a.received,
-        a.trained + a.dropped_stale + rejected + a.dropped_at_shutdown
-    );
+    let a = accounting_holds(dir.path());
     assert_eq!(a.received, u(&s, "received"), "{s}");
     for (reason, m) in &bad {
         assert_eq!(a.rejected[reason.name()], m.rollouts.len() as u64, "{reason:?}");

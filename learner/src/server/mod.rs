@@ -396,11 +396,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
             received: acc.received,
             trained: acc.trained,
             dropped_stale: acc.dropped_stale,
-            rejected: RejectReason::ALL
-                .iter()
-                .zip(acc.rejected)
-                .map(|(r, c)| (r.name().to_string(), c))
-                .collect(),
+            rejected: by_reason(acc).collect(),
             dropped_at_shutdown: acc.dropped_at_shutdown,
         }),
         ..Default::default()
@@ -432,11 +428,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         received: acc.received,
         trained: acc.trained,
         dropped_stale: acc.dropped_stale,
-        rejected: RejectReason::ALL
-            .iter()
-            .zip(acc.rejected)
-            .map(|(r, c)| (r.name().to_string(), c))
-            .collect(),
+        rejected: by_reason(&acc).collect(),
         dropped_at_shutdown: acc.dropped_at_shutdown,
         malformed_messages: hub.malformed.load(Ordering::Relaxed),
         unauthenticated_calls: hub.unauthenticated.load(Ordering::Relaxed),
@@ -520,6 +512,14 @@ impl Intake {
             });
         }
     }
+}
+
+/// Rejected trajectories by reason name, for summary.json and the MCAP log.
+fn by_reason(acc: &Accounting) -> impl Iterator<Item = (String, u64)> + '_ {
+    RejectReason::ALL
+        .iter()
+        .zip(acc.rejected)
+        .map(|(r, c)| (r.name().to_string(), c))
 }
 
 fn take_mean(v: &mut Vec<(usize, f64)>) -> Option<f64> {

@@ -304,3 +304,21 @@ pub fn pid_in(line: &str) -> u32 {
         .parse()
         .unwrap()
 }
+
+/// The identity of the run's MCAP log: every trajectory received was
+/// trained on, dropped stale, rejected or dropped at shutdown.
+pub fn accounting_holds(dir: &Path) -> proto::v1::Accounting {
+    let r = common::runlog::read(&dir.join("run.mcap")).unwrap();
+    let a = r
+        .events
+        .iter()
+        .find_map(|e| e.accounting.clone())
+        .expect("an accounting");
+    let rejected: u64 = a.rejected.values().sum();
+    assert_eq!(
+        a.received,
+        a.trained + a.dropped_stale + rejected + a.dropped_at_shutdown,
+        "{a:?}"
+    );
+    a
+}
