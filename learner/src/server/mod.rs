@@ -144,14 +144,17 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     let grpc_address = listener.local_addr()?.to_string();
     let (shutdown_tx, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
     let security = cfg.grpc_options()?;
-    let admits = match (&security.token, &security.tls) {
-        (None, None) => "",
-        (Some(_), None) => " with an auth token",
-        (None, Some(t)) if t.client_ca_pem.is_some() => " over mutual TLS",
-        (None, Some(_)) => " over TLS",
-        (Some(_), Some(t)) if t.client_ca_pem.is_some() => " over mutual TLS with an auth token",
-        (Some(_), Some(_)) => " over TLS with an auth token",
+    let tls = match &security.tls {
+        None => "",
+        Some(t) if t.client_ca_pem.is_some() => " over mutual TLS",
+        Some(_) => " over TLS",
     };
+    let token = if security.token.is_some() {
+        " with an auth token"
+    } else {
+        ""
+    };
+    let admits = format!("{tls}{token}");
     let server = rt.spawn(grpc::serve(hub.clone(), listener, security, async {
         let _ = shutdown_rx.await;
     }));
