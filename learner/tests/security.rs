@@ -80,12 +80,12 @@ fn grpc_with_a_token_refuses_other_callers_and_counts_them() {
     let _ = a.finish(Duration::from_secs(20));
     let s = summary(dir.path());
     assert_eq!(u(&s, "steps"), 5, "{s}");
-    assert_eq!(u(&s, "unauthenticated_calls"), 3, "{s}");
+    assert_eq!(u(&s["refused_messages"], "unauthenticated"), 3, "{s}");
     let r = common::runlog::read(&dir.path().join("run.mcap")).unwrap();
     assert!(
         r.events
             .iter()
-            .any(|e| e.kind == "rejected" && e.reason == "unauthenticated"),
+            .any(|e| e.kind == "refused" && e.reason == "unauthenticated"),
         "{:?}",
         r.events
     );

@@ -8,6 +8,7 @@
 //! speaks only TLS (rustls); with a client CA too, only clients presenting a
 //! certificate signed by it complete the handshake (mutual TLS).
 
+use super::hub::Refusal;
 use super::{Hub, Link, MAX_MESSAGE_BYTES, PushTally};
 use crate::wire::check_peer;
 use proto::v1;
@@ -44,10 +45,16 @@ impl Learner for LearnerService {
             while !self.hub.has_room() {
                 tokio::time::sleep(Duration::from_millis(5)).await;
             }
-            let Some(batch) = stream.message().await? else {
-                break;
+            let batch = match stream.message().await {
+                Ok(Some(b)) => b,
+                Ok(None) => break,
+                Err(status) => return Err(self.refused_message(status)),
             };
-            check_peer(batch.protocol_version, &batch.run, self.hub.run()).map_err(refuse)?;
+            if let Err(e) = check_peer(batch.protocol_version, &batch.run, self.hub.run()) {
+                self.hub
+                    .refuse((&e).into(), format!("gRPC batch of actor {}: {e}", batch.actor_id));
+                return Err(refuse(e));
+            }
             self.hub.submit(batch, Some(tally.clone()));
             sent += 1;
         }
@@ -103,6 +110,26 @@ impl Learner for LearnerService {
     }
 }
 
+impl LearnerService {
+    /// Counts a batch that never decoded (too large, or not protobuf) and
+    /// says so to the sender; a stream cut by a vanished actor is no refusal
+    /// (nothing of its half-received batch is kept either way).
+    fn refused_message(&self, status: Status) -> Status {
+        let reason = match status.code() {
+            // tonic refuses a message over max_decoding_message_size before reading it.
+            tonic::Code::OutOfRange => Refusal::Oversized,
+            // tonic-prost maps prost's DecodeError to INTERNAL.
+            tonic::Code::Internal if status.message().contains("failed to decode Protobuf message") => {
+                Refusal::Malformed
+            }
+            _ => return status,
+        };
+        self.hub
+            .refuse(reason, format!("gRPC trajectory batch: {}", status.message()));
+        status
+    }
+}
+
 /// Compares without an early exit, so timing does not reveal a token's prefix.
 fn same_secret(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
@@ -140,6 +167,9 @@ impl Default for ServeOptions {
     }
 }
 
+/// How often the learner pings each gRPC connection, and how long it waits for the answer.
+pub const KEEPALIVE: Duration = Duration::from_secs(15);
+
 /// Serves the learner and health services on `listener` until `shutdown`,
 /// admitting callers as `opts` says.
 pub async fn serve(
@@ -167,7 +197,8 @@ pub async fn serve(
         match presented {
             Some(t) if same_secret(t.as_bytes(), want.as_bytes()) => Ok(req),
             other => {
-                counter.unauthenticated.fetch_add(1, Ordering::Relaxed);
+                let what = if other.is_some() { "a wrong" } else { "no" };
+                counter.refuse(Refusal::Unauthenticated, format!("gRPC call with {what} auth token"));
                 Err(Status::unauthenticated(if other.is_some() {
                     "wrong auth token: give the actor the learner's (--auth-token-file or $CAADRL_AUTH_TOKEN)"
                 } else {
@@ -182,7 +213,12 @@ pub async fn serve(
             .max_encoding_message_size(max_message_bytes),
         check,
     );
-    let mut builder = tonic::transport::Server::builder();
+    // A peer that stops answering HTTP/2 pings (a stalled or vanished host)
+    // is cut off, freeing its max_actors slot; a live actor that was merely
+    // paused reconnects by itself.
+    let mut builder = tonic::transport::Server::builder()
+        .http2_keepalive_interval(Some(KEEPALIVE))
+        .http2_keepalive_timeout(Some(KEEPALIVE));
     if let Some(t) = tls {
         let mut config = tonic::transport::ServerTlsConfig::new()
             .identity(tonic::transport::Identity::from_pem(t.cert_pem, t.key_pem));

@@ -43,10 +43,60 @@ pub struct Hub {
     /// instead of producing trajectories that would go stale in a queue.
     queued: AtomicUsize,
     max_queued: usize,
-    /// Messages that did not decode or came from another run or version.
-    pub malformed: AtomicU64,
-    /// gRPC calls refused for a missing or wrong token.
-    pub unauthenticated: AtomicU64,
+    /// Messages and calls refused before a batch could be checked, per reason.
+    refusals: [AtomicU64; Refusal::ALL.len()],
+    /// The newest refusal of each reason, for the log.
+    last_refusal: Mutex<[Option<String>; Refusal::ALL.len()]>,
+}
+
+/// Why a transport refused a message or call outright, before any batch
+/// reached the checks of [`crate::actor_batch`]. Counted in messages, not
+/// trajectories: what such a message claims to carry cannot be trusted.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Refusal {
+    /// Bytes that do not decode as the protobuf message expected.
+    Malformed,
+    /// Another protocol version (`caadrl.v1`'s PROTOCOL_VERSION).
+    WrongVersion,
+    /// A run name that is not this learner's.
+    UnknownRun,
+    /// Larger than the learner's max message size (--max-message-mib).
+    Oversized,
+    /// A gRPC call without the right auth token.
+    Unauthenticated,
+}
+
+impl Refusal {
+    pub const ALL: [Refusal; 5] = [
+        Refusal::Malformed,
+        Refusal::WrongVersion,
+        Refusal::UnknownRun,
+        Refusal::Oversized,
+        Refusal::Unauthenticated,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Refusal::Malformed => "malformed",
+            Refusal::WrongVersion => "wrong_version",
+            Refusal::UnknownRun => "unknown_run",
+            Refusal::Oversized => "oversized",
+            Refusal::Unauthenticated => "unauthenticated",
+        }
+    }
+
+    fn index(self) -> usize {
+        Refusal::ALL.iter().position(|&r| r == self).expect("listed")
+    }
+}
+
+impl From<&crate::wire::PeerError> for Refusal {
+    fn from(e: &crate::wire::PeerError) -> Refusal {
+        match e {
+            crate::wire::PeerError::ProtocolVersion { .. } => Refusal::WrongVersion,
+            crate::wire::PeerError::UnknownRun { .. } => Refusal::UnknownRun,
+        }
+    }
 }
 
 impl Hub {
@@ -69,8 +119,8 @@ impl Hub {
             grpc_watchers: AtomicUsize::new(0),
             queued: AtomicUsize::new(0),
             max_queued: max_queued.max(1),
-            malformed: AtomicU64::new(0),
-            unauthenticated: AtomicU64::new(0),
+            refusals: Default::default(),
+            last_refusal: Default::default(),
         };
         (Arc::new(hub), rx)
     }
@@ -138,6 +188,23 @@ impl Hub {
     /// Whether the transports should read more batches now.
     pub fn has_room(&self) -> bool {
         self.queued.load(Ordering::Relaxed) < self.max_queued
+    }
+
+    /// Counts a refused message or call; `detail` says what was wrong.
+    pub fn refuse(&self, reason: Refusal, detail: impl Into<String>) {
+        self.refusals[reason.index()].fetch_add(1, Ordering::Relaxed);
+        self.last_refusal.lock().expect("hub lock")[reason.index()] = Some(detail.into());
+    }
+
+    /// Refusals so far of each reason, with the newest one's detail.
+    pub fn refusals(&self) -> Vec<(Refusal, u64, Option<String>)> {
+        let last = self.last_refusal.lock().expect("hub lock").clone();
+        Refusal::ALL
+            .iter()
+            .zip(&self.refusals)
+            .zip(last)
+            .map(|((&r, c), d)| (r, c.load(Ordering::Relaxed), d))
+            .collect()
     }
 
     /// Publishes new weights to every transport.

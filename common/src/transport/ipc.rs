@@ -15,6 +15,7 @@
 //! restarting) stays with the actor and is sent again. Iceoryx2 objects are
 //! not `Send`: each endpoint lives on its own thread.
 
+use super::hub::Refusal;
 use super::{Hub, Link};
 use crate::wire::check_peer;
 use iceoryx2::port::publisher::Publisher;
@@ -228,16 +229,21 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
                 |kind, body| match kind {
                     HELLO => match v1::ActorHello::decode(body) {
                         Ok(h) => hellos.push(h),
-                        Err(e) => malformed(&hub, &mut warned, format!("hello: {e}")),
+                        Err(e) => refused(&hub, &mut warned, Refusal::Malformed, format!("hello: {e}")),
                     },
                     BATCH => match v1::TrajectoryBatch::decode(body) {
                         Ok(b) => match check_peer(b.protocol_version, &b.run, hub.run()) {
                             Ok(()) => hub.submit(b, None),
-                            Err(e) => malformed(&hub, &mut warned, e.to_string()),
+                            Err(e) => refused(&hub, &mut warned, (&e).into(), format!("batch: {e}")),
                         },
-                        Err(e) => malformed(&hub, &mut warned, format!("trajectory batch: {e}")),
+                        Err(e) => refused(&hub, &mut warned, Refusal::Malformed, format!("trajectory batch: {e}")),
                     },
-                    k => malformed(&hub, &mut warned, format!("unknown message kind {k}")),
+                    k => refused(
+                        &hub,
+                        &mut warned,
+                        Refusal::Malformed,
+                        format!("unknown message kind {k}"),
+                    ),
                 },
             )
             .unwrap_or_else(|e| {
@@ -248,7 +254,7 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
             let mut resend = watch.has_changed().unwrap_or(false);
             for h in hellos {
                 if let Err(e) = check_peer(h.protocol_version, &h.run, hub.run()) {
-                    malformed(&hub, &mut warned, e.to_string());
+                    refused(&hub, &mut warned, (&e).into(), format!("hello: {e}"));
                     continue;
                 }
                 if h.session != hub.session() {
@@ -285,8 +291,8 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
     })
 }
 
-fn malformed(hub: &Hub, warned: &mut bool, what: String) {
-    hub.malformed.fetch_add(1, Ordering::Relaxed);
+fn refused(hub: &Hub, warned: &mut bool, reason: Refusal, what: String) {
+    hub.refuse(reason, format!("shared-memory {what}"));
     if !*warned {
         eprintln!("learner: refused a shared-memory message: {what} (further ones are only counted)");
         *warned = true;

@@ -12,7 +12,7 @@ pub mod hub;
 pub mod ipc;
 pub mod link;
 
-pub use hub::{Hub, Inbound, PushTally};
+pub use hub::{Hub, Inbound, PushTally, Refusal};
 pub use link::{Link, Snapshot};
 
 use proto::v1;

@@ -25,8 +25,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 mod files;
+mod refusals;
 mod validation;
 use files::{final_checkpoint, forget_steps_after, log_name, newest_log};
+use refusals::{RefusalLog, all_refused, refused_so_far};
 use validation::Validation;
 
 /// One line of `metrics.jsonl`: a learner step.
@@ -41,6 +43,10 @@ pub struct StepRecord {
     pub staleness: f64,
     pub mean_p_stay: Option<f64>,
     pub rejected: u64,
+    /// Rejected trajectories so far per reason (zero ones left out).
+    pub rejected_by_reason: BTreeMap<String, u64>,
+    /// Messages refused before any check so far, per reason (zero ones left out).
+    pub refused_messages: BTreeMap<String, u64>,
     pub dropped_stale: u64,
     pub actors: usize,
     pub seconds: f64,
@@ -74,9 +80,10 @@ pub struct Summary {
     pub dropped_stale: u64,
     pub rejected: BTreeMap<String, u64>,
     pub dropped_at_shutdown: u64,
-    pub malformed_messages: u64,
-    /// gRPC calls refused for a missing or wrong auth token.
-    pub unauthenticated_calls: u64,
+    /// Messages and gRPC calls refused outright, per reason (malformed,
+    /// wrong_version, unknown_run, oversized, unauthenticated); not
+    /// trajectories, so outside the identity above.
+    pub refused_messages: BTreeMap<String, u64>,
     pub actor_restarts: u64,
     pub validation: Option<f64>,
     pub interrupted: bool,
@@ -218,7 +225,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     let start = Instant::now();
     let start_step = learner.step;
     let mut last_val: Option<f64> = None;
-    let mut unauthenticated_logged = 0u64;
+    let mut refusal_log = RefusalLog::default();
     let mut evaluated_at: Option<u64> = None;
     let mut failed_checkpoint: Option<Instant> = None;
     let progress = Progress::new(cfg, start_step);
@@ -270,6 +277,8 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
                 staleness,
                 mean_p_stay: take_mean(&mut intake.p_stay),
                 rejected: acc.rejected_total(),
+                rejected_by_reason: by_reason(acc).filter(|r| r.1 > 0).collect(),
+                refused_messages: refused_so_far(&hub),
                 dropped_stale: acc.dropped_stale,
                 actors: hub.connected_actors(),
                 seconds: start.elapsed().as_secs_f64(),
@@ -319,26 +328,12 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
                     String::new()
                 },
             })?;
-            for e in intake.events.drain(..) {
+            for e in intake
+                .events
+                .drain(..)
+                .chain(refusal_log.new_events(&hub, learner.step))
+            {
                 log.event(&e)?;
-            }
-            let refused = hub.unauthenticated.load(Ordering::Relaxed);
-            if refused > unauthenticated_logged {
-                eprintln!(
-                    "learner: refused {} gRPC calls without the right auth token",
-                    refused - unauthenticated_logged
-                );
-                log.event(&v1::RunEvent {
-                    step: learner.step,
-                    kind: "rejected".into(),
-                    reason: "unauthenticated".into(),
-                    text: format!(
-                        "{} gRPC calls without the right auth token",
-                        refused - unauthenticated_logged
-                    ),
-                    ..Default::default()
-                })?;
-                unauthenticated_logged = refused;
             }
             if cfg.eval_every > 0
                 && learner.step % cfg.eval_every == 0
@@ -387,7 +382,11 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         last_val = Some(r.mean_cost);
         log.eval(&r)?;
     }
-    for e in intake.events.drain(..) {
+    for e in intake
+        .events
+        .drain(..)
+        .chain(refusal_log.new_events(&hub, learner.step))
+    {
         log.event(&e)?;
     }
     let acc = &intake.assembler.accounting;
@@ -401,6 +400,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
             dropped_stale: acc.dropped_stale,
             rejected: by_reason(acc).collect(),
             dropped_at_shutdown: acc.dropped_at_shutdown,
+            refused_messages: all_refused(&hub).into_iter().collect(),
         }),
         ..Default::default()
     })?;
@@ -433,8 +433,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         dropped_stale: acc.dropped_stale,
         rejected: by_reason(&acc).collect(),
         dropped_at_shutdown: acc.dropped_at_shutdown,
-        malformed_messages: hub.malformed.load(Ordering::Relaxed),
-        unauthenticated_calls: hub.unauthenticated.load(Ordering::Relaxed),
+        refused_messages: all_refused(&hub),
         actor_restarts: restarts,
         validation: last_val,
         interrupted,
@@ -553,6 +552,8 @@ impl StepRecord {
             mean_p_stay: self.mean_p_stay.unwrap_or(f64::NAN),
             mean_importance_weight: self.stats.mean_weight,
             seconds: self.seconds,
+            rejected_by_reason: self.rejected_by_reason.clone().into_iter().collect(),
+            refused_messages: self.refused_messages.clone().into_iter().collect(),
         }
     }
 }
