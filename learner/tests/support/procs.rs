@@ -308,7 +308,12 @@ pub fn pid_in(line: &str) -> u32 {
 /// The identity of the run's MCAP log: every trajectory received was
 /// trained on, dropped stale, rejected or dropped at shutdown.
 pub fn accounting_holds(dir: &Path) -> proto::v1::Accounting {
-    let r = common::runlog::read(&dir.join("run.mcap")).unwrap();
+    accounting_holds_in(&dir.join("run.mcap"))
+}
+
+/// The same for the log at `log` (a resumed run's `run-from-step-N.mcap`).
+pub fn accounting_holds_in(log: &Path) -> proto::v1::Accounting {
+    let r = common::runlog::read(log).unwrap();
     let a = r
         .events
         .iter()
