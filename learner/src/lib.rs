@@ -2,6 +2,7 @@
 //! exactly what the `learner` binary runs.
 
 pub mod bench;
+pub mod compare;
 pub mod config;
 pub mod eval;
 pub mod generate;

@@ -113,6 +113,11 @@ enum Command {
     /// A log cut short (the learner was killed) is read up to its last
     /// complete chunk, and the summary says so.
     Replay(learner::replay::ReplayOptions),
+    /// Several runs side by side (an ablation, two seeds): a Markdown table
+    /// of where each ended, and with --plot their curves in one figure each.
+    ///
+    ///   learner compare full=runs/a/run.mcap no-gate=runs/b/run.mcap,runs/b/run-from-step-500.mcap --plot out/
+    Compare(learner::compare::CompareOptions),
     /// Run a list of evaluation cases and write the paper-style table.
     ///
     /// Each case (a solver or a checkpoint, a dataset, a decoding) runs as
@@ -215,6 +220,7 @@ fn main() -> Result<()> {
         }
         Command::Train(t) => learner::local_train::run(&t)?,
         Command::Replay(o) => learner::replay::run(&o)?,
+        Command::Compare(o) => print!("{}", learner::compare::run(&o)?),
         Command::Report(o) => {
             learner::report::run(&o)?;
         }
