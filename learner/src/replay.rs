@@ -94,6 +94,14 @@ pub fn summary(paths: &[PathBuf], r: &Recovered, seconds: f64) -> String {
         s,
         "time       {seconds:.0} s of training (summed over the learner runs)"
     );
+    let waited: f64 = r.metrics.iter().map(|m| m.waited_seconds).sum();
+    if seconds > 0.0 {
+        let _ = writeln!(
+            s,
+            "idle       {:.1} % of it waiting for trajectories",
+            100.0 * waited / seconds
+        );
+    }
     if let Some(t) = &r.truncated {
         let _ = writeln!(s, "truncated  read up to the last complete chunk: {t}");
     }
@@ -138,6 +146,11 @@ pub fn summary(paths: &[PathBuf], r: &Recovered, seconds: f64) -> String {
             a.dropped_at_shutdown,
             if holds { "holds" } else { "DOES NOT HOLD" }
         );
+        let refused: std::collections::BTreeMap<&String, &u64> =
+            a.refused_messages.iter().filter(|r| *r.1 > 0).collect();
+        if !refused.is_empty() {
+            let _ = writeln!(s, "refused    {refused:?} (messages, outside the identity)");
+        }
     }
     let joined: Vec<u32> = r
         .events
@@ -188,12 +201,12 @@ pub fn summary(paths: &[PathBuf], r: &Recovered, seconds: f64) -> String {
 pub fn write_csv(dir: &Path, r: &Recovered) -> Result<()> {
     std::fs::create_dir_all(dir)?;
     let mut m = String::from(
-        "step,version,loss,mean_cost,best_cost,instances_per_s,staleness,rejected,dropped_stale,mean_p_stay,mean_importance_weight\n",
+        "step,version,loss,mean_cost,best_cost,instances_per_s,staleness,rejected,dropped_stale,mean_p_stay,mean_importance_weight,seconds,waited_seconds\n",
     );
     for x in &r.metrics {
         let _ = writeln!(
             m,
-            "{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
             x.step,
             x.version,
             x.loss,
@@ -204,7 +217,9 @@ pub fn write_csv(dir: &Path, r: &Recovered) -> Result<()> {
             x.rejected,
             x.dropped_stale,
             x.mean_p_stay,
-            x.mean_importance_weight
+            x.mean_importance_weight,
+            x.seconds,
+            x.waited_seconds
         );
     }
     std::fs::write(dir.join("metrics.csv"), m)?;

@@ -134,15 +134,11 @@ fn the_fault_suite_one_run_survives_every_fault_and_accounts_for_everything() {
     });
     signal(remote.child.id(), "-STOP");
     std::thread::sleep(Duration::from_millis(300));
-    let (steps_at_stall, from_remote) = (metrics(dir.path()).len(), trained_from(&first_log, 5));
-    // Longer than a batch takes, and enough steps to need the others' batches.
+    // What was on its way when it stopped is trained on within a few steps.
     std::thread::sleep(Duration::from_secs(3));
-    wait_steps(dir.path(), steps_at_stall + 8);
-    // At most what was already on its way when it stopped.
-    assert!(
-        trained_from(&first_log, 5) <= from_remote + 2,
-        "a stopped actor kept delivering"
-    );
+    let (steps_then, frozen) = (metrics(dir.path()).len(), trained_from(&first_log, 5));
+    wait_steps(dir.path(), steps_then + 8);
+    assert_eq!(trained_from(&first_log, 5), frozen, "a stopped actor kept delivering");
     signal(remote.child.id(), "-CONT");
     let resumed_with = trained_from(&first_log, 5);
     wait_until(

@@ -13,7 +13,9 @@ pub mod foxglove {
 }
 
 /// Actors and learners refuse peers with another version, naming both.
-pub const PROTOCOL_VERSION: u32 = 1;
+/// 2: `Weights.closed` notices, which an actor of version 1 would take for
+/// weights that fail their hash check.
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// The FileDescriptorSet of the schema (with its imports), the schema data
 /// MCAP's protobuf encoding asks for.

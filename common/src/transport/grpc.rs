@@ -86,14 +86,33 @@ impl Learner for LearnerService {
                 self.max_actors
             ))
         })?;
+        let mut closed = self.hub.watch_closed();
+        closed.mark_unchanged();
+        let hub = self.hub.clone();
         let (tx, rx) = mpsc::channel(1);
         tokio::spawn(async move {
             let _guard = guard;
             loop {
                 let w = (*watch.borrow_and_update().clone()).clone();
                 let finished = w.finished;
-                if tx.send(Ok(w)).await.is_err() || finished || watch.changed().await.is_err() {
+                if tx.send(Ok(w)).await.is_err() || finished {
                     break;
+                }
+                // Closed-version notices between weights versions.
+                loop {
+                    tokio::select! {
+                        r = watch.changed() => match r {
+                            Ok(()) => break,
+                            Err(_) => return,
+                        },
+                        r = closed.changed() => {
+                            let Ok(()) = r else { return };
+                            let notice = (*closed.borrow_and_update()).map(|v| hub.closed_notice(v));
+                            if let Some(n) = notice && tx.send(Ok(n)).await.is_err() {
+                                return;
+                            }
+                        }
+                    }
                 }
             }
         });

@@ -35,6 +35,8 @@ pub struct Hub {
     config: v1::RunConfig,
     inbox: mpsc::Sender<Inbound>,
     weights: watch::Sender<Arc<v1::Weights>>,
+    /// The newest weights version whose trajectories are no longer wanted.
+    closed: watch::Sender<Option<u64>>,
     next_actor: AtomicU32,
     seen: Mutex<HashMap<u32, Instant>>,
     grpc_watchers: AtomicUsize,
@@ -114,6 +116,7 @@ impl Hub {
             config,
             inbox: tx,
             weights: watch::Sender::new(Arc::new(weights)),
+            closed: watch::Sender::new(None),
             next_actor: AtomicU32::new(first_actor_id),
             seen: Mutex::new(HashMap::new()),
             grpc_watchers: AtomicUsize::new(0),
@@ -220,6 +223,28 @@ impl Hub {
     /// A receiver that wakes on every new version.
     pub fn watch_weights(&self) -> watch::Receiver<Arc<v1::Weights>> {
         self.weights.subscribe()
+    }
+
+    /// Tells actors that trajectories of weights versions <= `version` are
+    /// no longer wanted (the learner has its batch for them), so they pause
+    /// until newer weights rather than sample for nothing.
+    pub fn close_through(&self, version: u64) {
+        self.closed.send_replace(Some(version));
+    }
+
+    /// A receiver that wakes on every [`Hub::close_through`].
+    pub fn watch_closed(&self) -> watch::Receiver<Option<u64>> {
+        self.closed.subscribe()
+    }
+
+    /// The notice transports send for [`Hub::close_through`]`(version)`.
+    pub fn closed_notice(&self, version: u64) -> v1::Weights {
+        v1::Weights {
+            version,
+            session: self.session(),
+            closed: true,
+            ..Default::default()
+        }
     }
 
     /// Counts an open gRPC weights stream until the guard drops; `None` when

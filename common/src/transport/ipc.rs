@@ -3,7 +3,8 @@
 //! Three publish-subscribe services per run, named after it so two runs on
 //! one host never mix: `caadrl/RUN/to-learner` (many actors publish hellos
 //! and trajectory batches, the learner subscribes, lossless), `caadrl/RUN/config`
-//! (the learner's answers to hellos) and `caadrl/RUN/weights` (history 1: a
+//! (the learner's answers to hellos, and its closed-version notices, kept off
+//! the weights service so they never displace its history) and `caadrl/RUN/weights` (history 1: a
 //! late joiner gets the newest weights at once). Payloads are byte slices:
 //! one kind byte, then the encoded `caadrl.v1` message.
 //!
@@ -34,6 +35,8 @@ const HELLO: u8 = 1;
 const BATCH: u8 = 2;
 const CONFIG: u8 = 3;
 const WEIGHTS: u8 = 4;
+/// A `Weights` message with `closed` set (see [`Hub::close_through`]).
+const CLOSED: u8 = 5;
 
 /// Local actor processes one run can have (subscribers of the weights).
 pub const MAX_LOCAL_ACTORS: usize = 16;
@@ -217,6 +220,8 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
     spawn("ipc-learner", setup, move |(s, (inbox, config, weights), bell)| {
         let mut watch = hub.watch_weights();
         watch.mark_changed();
+        let mut closed = hub.watch_closed();
+        closed.mark_unchanged();
         let mut finished_at: Option<Instant> = None;
         let mut last_cleanup = Instant::now();
         let mut warned = false;
@@ -250,6 +255,12 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
                 eprintln!("learner: {e}");
                 false
             });
+            if closed.has_changed().unwrap_or(false)
+                && let Some(v) = *closed.borrow_and_update()
+                && let Err(e) = send(&config, CLOSED, &hub.closed_notice(v).encode_to_vec())
+            {
+                eprintln!("learner: {e}");
+            }
             let current = hub.weights();
             let mut resend = watch.has_changed().unwrap_or(false);
             for h in hellos {
@@ -364,6 +375,10 @@ pub fn connect_actor(
                         if let Err(e) = link.set_config(c) {
                             eprintln!("actor: refused the learner's {e}");
                         }
+                    } else if let (CLOSED, Ok(w)) = (kind, v1::Weights::decode(body))
+                        && w.closed
+                    {
+                        let _ = link.set_weights(&w);
                     }
                 },
             )

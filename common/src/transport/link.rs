@@ -27,6 +27,8 @@ pub struct Snapshot {
 struct State {
     config: Option<(v1::RunConfig, ProblemClass, PolicyConfig)>,
     weights: Option<(u64, u64, Arc<Policy>)>,
+    /// (session, version): trajectories of versions <= version are not wanted.
+    closed: Option<(u64, u64)>,
     finished: bool,
 }
 
@@ -100,6 +102,10 @@ impl Link {
     /// they are the ones held. Returns whether they were new. A `finished`
     /// message ends the actor.
     pub fn set_weights(&self, w: &v1::Weights) -> Result<bool, String> {
+        if w.closed {
+            self.state.lock().expect("link lock").closed = Some((w.session, w.version));
+            return Ok(false);
+        }
         if w.finished {
             self.finish();
             return Ok(false);
@@ -134,15 +140,19 @@ impl Link {
         self.state.lock().expect("link lock").finished
     }
 
-    /// Blocks until a config and weights are held, returning them; None once
-    /// the run is finished or `stop` is set.
+    /// Blocks until a config and weights are held that the learner still
+    /// wants trajectories of, returning them; None once the run is finished
+    /// or `stop` is set.
     pub fn wait_ready(&self, stop: &AtomicBool) -> Option<Snapshot> {
         let mut s = self.state.lock().expect("link lock");
         loop {
             if s.finished || stop.load(Ordering::Relaxed) {
                 return None;
             }
-            if let (Some((c, class, _)), Some((session, version, p))) = (&s.config, &s.weights) {
+            let wanted = |session: u64, version: u64| s.closed.is_none_or(|(cs, cv)| cs != session || version > cv);
+            if let (Some((c, class, _)), Some((session, version, p))) = (&s.config, &s.weights)
+                && wanted(*session, *version)
+            {
                 return Some(Snapshot {
                     config: c.clone(),
                     class: *class,
@@ -189,5 +199,77 @@ impl Link {
             }
             None => false,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transport::weights_message;
+    use crate::wire::model_to_wire;
+
+    fn tiny() -> PolicyConfig {
+        PolicyConfig {
+            d_model: 16,
+            n_layers: 1,
+            n_heads: 2,
+            d_ff: 16,
+            ..PolicyConfig::default()
+        }
+    }
+
+    /// A link holding the config of session 1 and weights `version`.
+    fn link_at(version: u64) -> (Arc<Link>, Vec<u8>) {
+        let (link, _rx) = Link::new(Backend::Flex);
+        let config = v1::RunConfig {
+            problem: "pdp10-cluster".into(),
+            model: Some(model_to_wire(&tiny())),
+            instances_per_batch: 4,
+            session: 1,
+            ..Default::default()
+        };
+        link.set_config(config).unwrap();
+        let device = Backend::Flex.device().unwrap();
+        let bytes = crate::train::policy_to_bytes(&Policy::init(&tiny(), &device, 0)).unwrap();
+        assert!(
+            link.set_weights(&weights_message(version, bytes.clone(), 1, false))
+                .unwrap()
+        );
+        (link, bytes)
+    }
+
+    fn ready_within(link: &Arc<Link>, wait: Duration) -> Option<u64> {
+        let (link, stop) = (link.clone(), Arc::new(AtomicBool::new(false)));
+        let s = stop.clone();
+        let worker = std::thread::spawn(move || link.wait_ready(&s).map(|snap| snap.version));
+        std::thread::sleep(wait);
+        stop.store(true, Ordering::Relaxed);
+        worker.join().unwrap()
+    }
+
+    #[test]
+    fn a_closed_version_pauses_workers_until_newer_weights() {
+        let (link, bytes) = link_at(3);
+        assert_eq!(ready_within(&link, Duration::from_millis(50)), Some(3));
+        // The learner has its batch for version 3: nothing more of it is wanted.
+        let notice = v1::Weights {
+            version: 3,
+            session: 1,
+            closed: true,
+            ..Default::default()
+        };
+        assert!(!link.set_weights(&notice).unwrap(), "a notice is not weights");
+        assert_eq!(link.held(), Some((1, 3)), "the weights held stay");
+        assert_eq!(ready_within(&link, Duration::from_millis(300)), None);
+        // A notice of another learner (session) does not pause this one's weights.
+        let other = v1::Weights {
+            session: 2,
+            ..notice.clone()
+        };
+        link.set_weights(&other).unwrap();
+        assert_eq!(ready_within(&link, Duration::from_millis(50)), Some(3));
+        link.set_weights(&notice).unwrap();
+        link.set_weights(&weights_message(4, bytes, 1, false)).unwrap();
+        assert_eq!(ready_within(&link, Duration::from_millis(50)), Some(4));
     }
 }

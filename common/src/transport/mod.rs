@@ -27,6 +27,7 @@ pub fn weights_message(version: u64, bytes: Vec<u8>, session: u64, finished: boo
         sha256,
         session,
         finished,
+        closed: false,
     }
 }
 

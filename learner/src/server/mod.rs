@@ -50,6 +50,8 @@ pub struct StepRecord {
     pub dropped_stale: u64,
     pub actors: usize,
     pub seconds: f64,
+    /// Of the time since the previous step, how long the learner waited for trajectories.
+    pub waited_s: f64,
 }
 
 /// What one actor delivered.
@@ -73,6 +75,8 @@ pub struct Summary {
     /// Instances trained on per second.
     pub instances_per_s: f64,
     pub steps_per_s: f64,
+    /// Share of the run's time the learner waited for trajectories (idle).
+    pub idle_fraction: f64,
     /// Rollouts (trajectories) that reached the learner per second, whatever became of them.
     pub rollouts_received_per_s: f64,
     pub received: u64,
@@ -239,8 +243,12 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
                 .is_none_or(|e| ((learner.step * cfg.batch_size as u64) as f64) < e * cfg.epoch_size as f64)
     };
     let mut step_started = Instant::now();
+    let (mut waited, mut waited_total) = (Duration::ZERO, Duration::ZERO);
     while budget_left(&learner) && !stop.load(Ordering::Relaxed) {
-        match inbox.recv_timeout(Duration::from_millis(100)) {
+        let wait_started = Instant::now();
+        let arrived = inbox.recv_timeout(Duration::from_millis(100));
+        waited += wait_started.elapsed();
+        match arrived {
             Ok(inb) => intake.receive(&hub, inb, learner.step),
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
@@ -250,6 +258,10 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         }
         if let Some(batches) = intake.assembler.take(learner.step) {
             let version = learner.step;
+            // What actors sample from now on for versions this old would only be dropped.
+            if let Some(unwanted) = version.checked_sub(cfg.max_staleness) {
+                hub.close_through(unwanted);
+            }
             let staleness = batches
                 .iter()
                 .map(|b| (version - b.weights_version.min(version)) as f64 * b.instances.len() as f64)
@@ -282,7 +294,9 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
                 dropped_stale: acc.dropped_stale,
                 actors: hub.connected_actors(),
                 seconds: start.elapsed().as_secs_f64(),
+                waited_s: waited.as_secs_f64(),
             };
+            waited_total += std::mem::take(&mut waited);
             writeln!(metrics, "{}", serde_json::to_string(&record)?)?;
             log.metrics(&record.to_wire())?;
             // A failed checkpoint (disk full, directory gone) is retried at
@@ -427,6 +441,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         seconds,
         instances_per_s: (steps_this_run * cfg.batch_size as u64) as f64 / seconds.max(1e-9),
         steps_per_s: steps_this_run as f64 / seconds.max(1e-9),
+        idle_fraction: (waited_total + waited).as_secs_f64() / seconds.max(1e-9),
         rollouts_received_per_s: acc.received as f64 / seconds.max(1e-9),
         received: acc.received,
         trained: acc.trained,
@@ -552,6 +567,7 @@ impl StepRecord {
             mean_p_stay: self.mean_p_stay.unwrap_or(f64::NAN),
             mean_importance_weight: self.stats.mean_weight,
             seconds: self.seconds,
+            waited_seconds: self.waited_s,
             rejected_by_reason: self.rejected_by_reason.clone().into_iter().collect(),
             refused_messages: self.refused_messages.clone().into_iter().collect(),
         }
