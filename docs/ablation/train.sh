@@ -9,7 +9,9 @@
 #   docs/ablation/train.sh            # 500 steps of 64 instances each (32 000 instances)
 #   docs/ablation/train.sh 2000       # a larger budget: resumes every variant and goes on
 #
-# Runs live in runs/ablation/VARIANT (checkpoint, metrics, MCAP logs; not shipped).
+# Runs live in runs/ablation/VARIANT (checkpoint, metrics, MCAP logs; not
+# shipped). Then docs/ablation/results.md (`learner report`), curves.md and
+# plots/ (`learner compare`) are rewritten from them.
 # LEARNER=PATH uses a built learner (with `actor` beside it) instead of building.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -25,3 +27,10 @@ for variant in caadrl no_encoder no_decoder pomo; do
   [ -f "$log/checkpoint/state.json" ] && args+=(--resume)
   "$bin" "${args[@]}"
 done
+"$bin" report docs/ablation/report.toml --out docs/ablation
+runs=()
+for variant in caadrl no_encoder no_decoder pomo; do
+  mapfile -t logs < <(ls runs/ablation/$variant/run.mcap; ls -v runs/ablation/$variant/run-from-step-*.mcap 2>/dev/null || true)
+  runs+=("$variant=$(IFS=,; echo "${logs[*]}")")
+done
+"$bin" compare "${runs[@]}" --plot docs/ablation/plots > docs/ablation/curves.md
