@@ -50,7 +50,7 @@ fn cube(size: f64) -> Vector3 {
 /// The gap of `route` to its reference in percent, when it has one.
 pub fn gap_percent(route: &v1::Route) -> Option<f64> {
     (route.reference.is_finite() && route.reference > 0.0)
-        .then(|| 100.0 * (route.cost - route.reference) / route.reference)
+        .then(|| crate::tour::gap_percent(route.cost, route.reference))
 }
 
 /// The scene of `route` as evaluated at learner step `step`, stamped `time_ns`.

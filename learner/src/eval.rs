@@ -7,6 +7,7 @@ use common::model::Backend;
 use common::rng::Pcg64;
 use common::rollout::{Decode, rollout, rollouts_per_instance};
 use common::solver::{ExactSolver, HeuristicSolver, Solution, nearest_neighbour};
+use common::tour::gap_percent;
 use common::train::load_policy;
 use common::{Instance, check_tour, tour_cost};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -168,7 +169,7 @@ pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
     let count = records.len() as f64;
     let gaps: Vec<f64> = records
         .iter()
-        .filter_map(|r| refs.get(&r.name).map(|rf| 100.0 * (r.cost - rf.cost) / rf.cost))
+        .filter_map(|r| refs.get(&r.name).map(|rf| gap_percent(r.cost, rf.cost)))
         .collect();
     Ok(EvalSummary {
         instances: records.len(),
@@ -199,7 +200,7 @@ fn plot_routes(
         let coords: Vec<(f64, f64)> = inst.coords().iter().map(|c| (c[0] as f64, c[1] as f64)).collect();
         let gap = refs
             .get(&r.name)
-            .map(|rf| format!(", gap {:.2} %", 100.0 * (r.cost - rf.cost) / rf.cost))
+            .map(|rf| format!(", gap {:.2} %", gap_percent(r.cost, rf.cost)))
             .unwrap_or_default();
         let title = format!("{} ({solver}): cost {:.4}{gap}", r.name, r.cost);
         // Instance names come from files: keep the file name to safe characters.

@@ -205,7 +205,8 @@ pub fn run(o: &ReportOptions) -> Result<Vec<Row>> {
 }
 
 fn gap(g: Option<f64>) -> String {
-    g.map_or("-".into(), |g| format!("{g:.3}"))
+    // An exact solver's gap is float noise around 0; print it as 0.000, not -0.000.
+    g.map_or("-".into(), |g| format!("{:.3}", if g.abs() < 5e-4 { 0.0 } else { g }))
 }
 
 pub fn markdown(title: &str, rows: &[Row], machine: &str, command: &str) -> String {

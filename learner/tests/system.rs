@@ -485,3 +485,20 @@ fn two_runs_on_one_host_never_exchange_data() {
         assert_eq!(u(&s, "steps"), 5, "{s}");
     }
 }
+
+/// A second learner of a run already served on this host is refused at
+/// start, naming the problem; the first goes on and stops cleanly.
+#[test]
+fn a_second_learner_of_the_same_run_is_refused() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let (da, db) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let run = format!("t-twice-{}", std::process::id());
+    let mut first = learner(da.path(), &run, &["--max-steps", "100000"]);
+    first.wait_for("gRPC on", Duration::from_secs(60));
+    let mut second = learner(db.path(), &run, &["--max-steps", "100000"]);
+    let (ok, text) = second.finish(Duration::from_secs(60));
+    assert!(!ok && text.contains("another learner of this run is alive"), "{text}");
+    signal(first.child.id(), "-TERM");
+    let (ok, text) = first.finish(Duration::from_secs(60));
+    assert!(ok, "the first learner failed:\n{text}");
+}

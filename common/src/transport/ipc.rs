@@ -22,6 +22,7 @@ use crate::wire::check_peer;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::PortFactory as _;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use prost::Message;
 use proto::v1;
@@ -205,6 +206,17 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
     let size = hub.weights().encoded_len();
     let setup = move || {
         let s = services(&run)?;
+        // Two learners of one run would each take some of the actors'
+        // batches and publish rival weights. A learner that died (SIGKILL)
+        // leaves its subscriber behind until its node is cleaned up, so clean first.
+        s.node.try_cleanup_dead_nodes();
+        if s.to_learner.dynamic_config().number_of_subscribers() > 0 {
+            return Err(IpcError {
+                what: format!("run `{run}`"),
+                message: "another learner of this run is alive on this host; stop it, or give this one another --run"
+                    .into(),
+            });
+        }
         let ports = (
             subscriber(&s.to_learner, "to-learner subscriber")?,
             publisher(&s.config, "config publisher", 4096)?,

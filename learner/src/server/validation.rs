@@ -53,7 +53,7 @@ impl Validation {
         let n = recs.len().max(1) as f64;
         let gaps: Vec<f64> = recs
             .iter()
-            .filter_map(|r| self.refs.get(&r.name).map(|c| 100.0 * (r.cost - c) / c))
+            .filter_map(|r| self.refs.get(&r.name).map(|&c| common::tour::gap_percent(r.cost, c)))
             .collect();
         v1::EvalResult {
             step: learner.step,
