@@ -27,10 +27,6 @@ pub struct LearnerService {
     max_actors: usize,
 }
 
-fn refuse(e: impl std::fmt::Display) -> Status {
-    Status::failed_precondition(e.to_string())
-}
-
 #[tonic::async_trait]
 impl Learner for LearnerService {
     async fn push_trajectories(
@@ -50,11 +46,7 @@ impl Learner for LearnerService {
                 Ok(None) => break,
                 Err(status) => return Err(self.refused_message(status)),
             };
-            if let Err(e) = check_peer(batch.protocol_version, &batch.run, self.hub.run()) {
-                self.hub
-                    .refuse((&e).into(), format!("gRPC batch of actor {}: {e}", batch.actor_id));
-                return Err(refuse(e));
-            }
+            self.check_caller(batch.protocol_version, &batch.run, "batch")?;
             self.hub.submit(batch, Some(tally.clone()));
             sent += 1;
         }
@@ -77,7 +69,7 @@ impl Learner for LearnerService {
         request: Request<v1::WatchRequest>,
     ) -> Result<Response<Self::WatchWeightsStream>, Status> {
         let r = request.into_inner();
-        check_peer(r.protocol_version, &r.run, self.hub.run()).map_err(refuse)?;
+        self.check_caller(r.protocol_version, &r.run, "weights watch")?;
         let mut watch = self.hub.watch_weights();
         // The actor retries with backoff, so it takes a slot when one frees.
         let guard = self.hub.grpc_watcher(self.max_actors).ok_or_else(|| {
@@ -124,12 +116,21 @@ impl Learner for LearnerService {
         request: Request<v1::GetRunConfigRequest>,
     ) -> Result<Response<v1::RunConfig>, Status> {
         let r = request.into_inner();
-        check_peer(r.protocol_version, &r.run, self.hub.run()).map_err(refuse)?;
+        self.check_caller(r.protocol_version, &r.run, "run config request")?;
         Ok(Response::new(self.hub.run_config_for(r.actor_id, 0)))
     }
 }
 
 impl LearnerService {
+    /// The version and run every call carries: a mismatch is counted and
+    /// refused with a status naming both sides.
+    fn check_caller(&self, protocol_version: u32, run: &str, what: &str) -> Result<(), Status> {
+        check_peer(protocol_version, run, self.hub.run()).map_err(|e| {
+            self.hub.refuse((&e).into(), format!("gRPC {what}: {e}"));
+            Status::failed_precondition(e.to_string())
+        })
+    }
+
     /// Counts a batch that never decoded (too large, or not protobuf) and
     /// says so to the sender; a stream cut by a vanished actor is no refusal
     /// (nothing of its half-received batch is kept either way).

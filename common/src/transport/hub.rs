@@ -45,10 +45,9 @@ pub struct Hub {
     /// instead of producing trajectories that would go stale in a queue.
     queued: AtomicUsize,
     max_queued: usize,
-    /// Messages and calls refused before a batch could be checked, per reason.
-    refusals: [AtomicU64; Refusal::ALL.len()],
-    /// The newest refusal of each reason, for the log.
-    last_refusal: Mutex<[Option<String>; Refusal::ALL.len()]>,
+    /// Messages and calls refused before a batch could be checked: per
+    /// reason, how many and the newest one's detail (for the log).
+    refusals: Mutex<[(u64, Option<String>); Refusal::ALL.len()]>,
 }
 
 /// Why a transport refused a message or call outright, before any batch
@@ -123,7 +122,6 @@ impl Hub {
             queued: AtomicUsize::new(0),
             max_queued: max_queued.max(1),
             refusals: Default::default(),
-            last_refusal: Default::default(),
         };
         (Arc::new(hub), rx)
     }
@@ -195,18 +193,17 @@ impl Hub {
 
     /// Counts a refused message or call; `detail` says what was wrong.
     pub fn refuse(&self, reason: Refusal, detail: impl Into<String>) {
-        self.refusals[reason.index()].fetch_add(1, Ordering::Relaxed);
-        self.last_refusal.lock().expect("hub lock")[reason.index()] = Some(detail.into());
+        let slot = &mut self.refusals.lock().expect("hub lock")[reason.index()];
+        *slot = (slot.0 + 1, Some(detail.into()));
     }
 
     /// Refusals so far of each reason, with the newest one's detail.
     pub fn refusals(&self) -> Vec<(Refusal, u64, Option<String>)> {
-        let last = self.last_refusal.lock().expect("hub lock").clone();
+        let counts = self.refusals.lock().expect("hub lock").clone();
         Refusal::ALL
-            .iter()
-            .zip(&self.refusals)
-            .zip(last)
-            .map(|((&r, c), d)| (r, c.load(Ordering::Relaxed), d))
+            .into_iter()
+            .zip(counts)
+            .map(|(r, (c, d))| (r, c, d))
             .collect()
     }
 

@@ -28,7 +28,7 @@ mod files;
 mod refusals;
 mod validation;
 use files::{final_checkpoint, forget_steps_after, log_name, newest_log};
-use refusals::{RefusalLog, all_refused, refused_so_far};
+use refusals::{RefusalLog, all_refused};
 use validation::Validation;
 
 /// One line of `metrics.jsonl`: a learner step.
@@ -290,7 +290,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
                 mean_p_stay: take_mean(&mut intake.p_stay),
                 rejected: acc.rejected_total(),
                 rejected_by_reason: by_reason(acc).filter(|r| r.1 > 0).collect(),
-                refused_messages: refused_so_far(&hub),
+                refused_messages: all_refused(&hub).into_iter().filter(|r| r.1 > 0).collect(),
                 dropped_stale: acc.dropped_stale,
                 actors: hub.connected_actors(),
                 seconds: start.elapsed().as_secs_f64(),

@@ -41,17 +41,8 @@ impl RefusalLog {
     }
 }
 
-/// Refusals so far by reason name, the zero ones left out (for /train/metrics).
-pub fn refused_so_far(hub: &Hub) -> BTreeMap<String, u64> {
-    hub.refusals()
-        .into_iter()
-        .filter(|r| r.1 > 0)
-        .map(|(r, c, _)| (r.name().to_string(), c))
-        .collect()
-}
-
-/// Every reason with its count, zeros included (for summary.json and the
-/// finished event, where a reader looks for a reason by name).
+/// Every reason with its count so far, zeros included (summary.json and the
+/// finished event keep them, where a reader looks for a reason by name).
 pub fn all_refused(hub: &Hub) -> BTreeMap<String, u64> {
     hub.refusals()
         .into_iter()
