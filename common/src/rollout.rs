@@ -8,7 +8,8 @@
 //! construction, whatever the weights.
 
 use crate::instance::{Instance, role_of};
-use crate::model::{Encoded, Policy, PomoStart, Queries};
+use crate::model::inference::BatchArrays;
+use crate::model::{Encoded, Policy, PomoStart};
 use crate::rng::Pcg64;
 use crate::tour::tour_cost;
 
@@ -151,8 +152,11 @@ impl RouteState {
 }
 
 /// Decodes `per_instance` rollouts for every instance of `enc` (instances in
-/// the same order), sampling from `rng` when `decode` samples. `costs_of`
-/// gives the original instances (their coordinates price the tours).
+/// the same order), sampling from `rng` when `decode` samples. `instances`
+/// are the original instances (their coordinates price the tours).
+///
+/// Instances decode in parallel, each on its own random stream drawn from
+/// `rng` in instance order, so the result does not depend on the threads.
 pub fn decode(
     policy: &Policy,
     enc: &Encoded,
@@ -160,66 +164,28 @@ pub fn decode(
     decode: Decode,
     rng: &mut Pcg64,
 ) -> RolloutBatch {
-    let (b, n) = (enc.batch, enc.n_pairs);
-    let m = 2 * n + 1;
+    use rayon::prelude::*;
+    let arrays = policy.inference_arrays(enc);
     let start = policy.config().pomo_start;
-    let p = rollouts_per_instance(n, decode);
-    let mut states: Vec<RouteState> = (0..b * p).map(|_| RouteState::new(n)).collect();
-    let mut log_probs = vec![0f64; b * p];
-    let forced = start_of(0, n, start, decode).is_some();
-    if forced {
-        for (k, s) in states.iter_mut().enumerate() {
-            s.visit(start_of(k % p, n, start, decode).expect("forced start"));
-        }
-    }
-    let (mut stay_sum, mut stay_count) = (0.0, 0usize);
-    let mut q = Queries {
-        per_instance: p,
-        ..Queries::default()
-    };
-    for _step in decided_steps(n, forced) {
-        q.first.clear();
-        q.last.clear();
-        q.infeasible.clear();
-        for s in &states {
-            q.first.push(s.first);
-            q.last.push(s.last);
-            s.push_mask(&mut q.infeasible);
-        }
-        let out = policy.log_probs(enc, &q);
-        let lp: Vec<f32> = out.log_probs.into_data().try_into_vec::<f32>().expect("f32 log-probs");
-        if let Some(ps) = out.p_stay {
-            let v: Vec<f32> = ps.into_data().try_into_vec::<f32>().expect("f32 p_stay");
-            stay_sum += v.iter().map(|&x| x as f64).sum::<f64>();
-            stay_count += v.len();
-        }
-        for (k, s) in states.iter_mut().enumerate() {
-            let row = &lp[k * m..(k + 1) * m];
-            let choice = match decode {
-                Decode::Greedy => (0..m)
-                    .filter(|&v| s.feasible(v))
-                    .max_by(|&a, &b| row[a].total_cmp(&row[b]))
-                    .expect("a feasible node"),
-                Decode::Sample(_) => sample(row, s, rng),
-            };
-            log_probs[k] += row[choice] as f64;
-            s.visit(choice);
-        }
-    }
-    let rollouts = states
-        .into_iter()
-        .zip(log_probs)
+    let p = rollouts_per_instance(enc.n_pairs, decode);
+    let seeds: Vec<Option<u64>> = (0..enc.batch)
+        .map(|_| matches!(decode, Decode::Sample(_)).then(|| rng.next_u64()))
+        .collect();
+    let per_instance: Vec<(Vec<Rollout>, f64, usize)> = seeds
+        .into_par_iter()
         .enumerate()
-        .map(|(k, (mut s, log_prob))| {
-            s.visit_last();
-            let cost = tour_cost(instances[k / p], &s.actions);
-            Rollout {
-                actions: s.actions,
-                log_prob,
-                cost,
-            }
+        .map(|(b, seed)| {
+            let mut rng = seed.map(Pcg64::seed);
+            decode_instance(&arrays, b, instances[b], p, start, decode, rng.as_mut())
         })
         .collect();
+    let (mut stay_sum, mut stay_count) = (0.0, 0usize);
+    let mut rollouts = Vec::with_capacity(enc.batch * p);
+    for (r, sum, count) in per_instance {
+        rollouts.extend(r);
+        stay_sum += sum;
+        stay_count += count;
+    }
     RolloutBatch {
         per_instance: p,
         rollouts,
@@ -227,19 +193,87 @@ pub fn decode(
     }
 }
 
-/// Inverse-CDF sampling over the feasible nodes of one row of log-probabilities.
-fn sample(row: &[f32], s: &RouteState, rng: &mut Pcg64) -> usize {
-    let feasible: Vec<usize> = (0..row.len()).filter(|&v| s.feasible(v)).collect();
-    let weights: Vec<f64> = feasible.iter().map(|&v| (row[v] as f64).exp()).collect();
+/// `p` rollouts of instance `b`; also the sum and count of p_stay over the
+/// decided steps. `rng` is given iff `decode` samples.
+///
+/// Compiled twice, for the baseline CPU and for AVX2 with FMA, picked at run
+/// time: the decoder's arithmetic is inlined here, and AVX2's 8-lane vectors
+/// with fused multiply-adds roughly halve its time.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn decode_instance(
+    arrays: &BatchArrays,
+    b: usize,
+    instance: &Instance,
+    p: usize,
+    start: PomoStart,
+    decode: Decode,
+    mut rng: Option<&mut Pcg64>,
+) -> (Vec<Rollout>, f64, usize) {
+    let policy = &mut arrays.instance(b);
+    let n = instance.n_pairs();
+    let (mut stay_sum, mut stay_count) = (0.0, 0usize);
+    let (mut feasible, mut lp) = (Vec::with_capacity(2 * n), Vec::with_capacity(2 * n));
+    let mut rollouts = Vec::with_capacity(p);
+    for r in 0..p {
+        let mut s = RouteState::new(n);
+        let first = start_of(r, n, start, decode);
+        if let Some(node) = first {
+            s.visit(node);
+        }
+        let mut log_prob = 0f64;
+        for _step in decided_steps(n, first.is_some()) {
+            feasible.clear();
+            for v in 1..=2 * n {
+                if s.feasible(v) {
+                    feasible.push(v);
+                }
+            }
+            if let Some(stay) = policy.log_probs(s.first, s.last, &feasible, &mut lp) {
+                stay_sum += stay as f64;
+                stay_count += 1;
+            }
+            let i = match rng.as_deref_mut() {
+                None => argmax(&lp),
+                Some(rng) => sample(&lp, rng),
+            };
+            log_prob += lp[i] as f64;
+            s.visit(feasible[i]);
+        }
+        s.visit_last();
+        let cost = tour_cost(instance, &s.actions);
+        rollouts.push(Rollout {
+            actions: s.actions,
+            log_prob,
+            cost,
+        });
+    }
+    (rollouts, stay_sum, stay_count)
+}
+
+/// The index of the largest value, the last of equal maxima (as `Iterator::max_by`).
+#[inline(always)]
+fn argmax(x: &[f32]) -> usize {
+    let mut best = 0;
+    for i in 1..x.len() {
+        if x[i] >= x[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+/// Inverse-CDF sampling: the index of one of `log_probs` (the feasible nodes' log-probabilities).
+fn sample(log_probs: &[f32], rng: &mut Pcg64) -> usize {
+    let weights: Vec<f64> = log_probs.iter().map(|&x| (x as f64).exp()).collect();
     let total: f64 = weights.iter().sum();
     let mut u = rng.next_f64() * total;
-    for (&v, w) in feasible.iter().zip(&weights) {
+    for (i, w) in weights.iter().enumerate() {
         if u < *w {
-            return v;
+            return i;
         }
         u -= w;
     }
-    *feasible.last().expect("a feasible node")
+    log_probs.len() - 1
 }
 
 /// Encodes and decodes in one call, each instance under symmetry `syms[i]`.

@@ -111,6 +111,68 @@ fn teacher_forced_log_probs_equal_the_rollouts() {
     }
 }
 
+#[test]
+fn the_inference_decoder_gives_the_tensor_paths_policy_at_every_step() {
+    use common::model::{Policy, Queries};
+    use common::rollout::RouteState;
+    let n = 6;
+    let insts = instances(n, Distribution::Cluster, 9, 2);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let (m, per_instance) = (2 * n + 1, 2 * n - 1);
+    for variant in VARIANTS {
+        for mixture in [Mixture::Restricted, Mixture::Plain] {
+            let cfg = small(variant, mixture, PomoStart::Depot);
+            let policy = Policy::init(&cfg, &device(), 3);
+            let enc = policy.encode(&refs, &[0, 3]);
+            // Partial routes of every length 0..2n-2, from random feasible walks.
+            let mut rng = Pcg64::seed(2);
+            let mut states = Vec::new();
+            let mut q = Queries {
+                per_instance,
+                ..Queries::default()
+            };
+            for _ in 0..refs.len() {
+                for len in 0..per_instance {
+                    let mut s = RouteState::new(n);
+                    for _ in 0..len {
+                        let feasible: Vec<usize> = (1..m).filter(|&v| s.feasible(v)).collect();
+                        s.visit(feasible[rng.next_u64() as usize % feasible.len()]);
+                    }
+                    q.first.push(s.first);
+                    q.last.push(s.last);
+                    s.push_mask(&mut q.infeasible);
+                    states.push(s);
+                }
+            }
+            let out = policy.log_probs(&enc, &q);
+            let want: Vec<f32> = out.log_probs.into_data().try_into_vec::<f32>().unwrap();
+            let want_stay: Option<Vec<f32>> = out.p_stay.map(|p| p.into_data().try_into_vec::<f32>().unwrap());
+            let arrays = policy.inference_arrays(&enc);
+            let mut lp = Vec::new();
+            for (b, chunk) in states.chunks(per_instance).enumerate() {
+                let mut decoder = arrays.instance(b);
+                for (i, s) in chunk.iter().enumerate() {
+                    let k = b * per_instance + i;
+                    let feasible: Vec<usize> = (0..m).filter(|&v| s.feasible(v)).collect();
+                    let stay = decoder.log_probs(s.first, s.last, &feasible, &mut lp);
+                    for (&j, got) in feasible.iter().zip(&lp) {
+                        let w = want[k * m + j];
+                        assert!(
+                            (got - w).abs() < 1e-4,
+                            "{variant:?} {mixture:?} query {k} node {j}: {got} vs {w}"
+                        );
+                    }
+                    match (&want_stay, stay) {
+                        (Some(w), Some(got)) => assert!((got - w[k]).abs() < 1e-5, "p_stay {got} vs {}", w[k]),
+                        (None, None) => {}
+                        other => panic!("{variant:?}: p_stay on one path only: {other:?}"),
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Checks each float parameter's gradient: present, finite, not all zero.
 struct GradCheck<'a> {
     grads: &'a GradientsParams,

@@ -2,6 +2,7 @@
 //! gate that mixes them.
 
 use super::attention::{masked_log_softmax, merge_heads, scaled_dot_product, split_heads};
+use super::inference::PointerArrays;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
@@ -97,6 +98,36 @@ impl PointerDecoder {
         let clipped = u.tanh().mul_scalar(self.logit_clip);
         masked_log_softmax(clipped, feasible, 2)
     }
+
+    /// The cache as plain per-instance arrays for the inference decoder, with
+    /// the output projection folded into the logit keys (see [`super::inference`]).
+    pub fn arrays(&self, cache: &PointerCache) -> PointerArrays {
+        let [b, d, n] = cache.keys_t.dims();
+        let scale = 1.0 / (d as f64).sqrt();
+        let h = cache.keys_t.clone().swap_dims(1, 2).reshape([b * n, d]);
+        // u_j = (g W + b_c) . h_j = g . (W h_j) + b_c . h_j, with W [d_in, d_out].
+        let keys = h
+            .clone()
+            .matmul(self.combine.weight.val().transpose())
+            .mul_scalar(scale);
+        let key_bias = match &self.combine.bias {
+            Some(bias) => h.matmul(bias.val().reshape([d, 1])).mul_scalar(scale),
+            None => Tensor::zeros([b * n, 1], &h.device()),
+        };
+        PointerArrays {
+            n_heads: self.n_heads,
+            d,
+            nodes: n,
+            b_rows: cache.qb.dims()[0] / b,
+            qa: to_vec(cache.qa.clone()),
+            qb: to_vec(cache.qb.clone()),
+            k: to_vec(cache.k.clone()),
+            v: to_vec(cache.v.clone()),
+            keys: to_vec(keys),
+            key_bias: to_vec(key_bias),
+            logit_clip: self.logit_clip as f32,
+        }
+    }
 }
 
 /// The gate (paper Section 4.3): an MLP over [h_last, mean of the current
@@ -156,4 +187,9 @@ impl Gate {
             + cache.other.clone().select(0, other_rows);
         self.out.forward(relu(hidden)).reshape([b, q, 1])
     }
+}
+
+/// A tensor's values in row-major order.
+pub(super) fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_into_vec_as::<f32>().expect("float values")
 }

@@ -11,7 +11,9 @@ pub mod attention;
 pub mod config;
 pub mod decoder;
 pub mod encoder;
+pub mod fastmath;
 pub mod features;
+pub mod inference;
 
 pub use config::{InputFeatures, Mixture, Norm, PolicyConfig, PomoStart, Variant};
 
@@ -193,6 +195,29 @@ impl Policy {
             inter: self.inter.as_ref().map(|d| d.precompute(&h, &clusters)),
             gate: self.gate.as_ref().map(|g| g.precompute(&h, &clusters)),
             nodes: h,
+        }
+    }
+
+    /// The decoder's inputs as plain arrays for [`inference`]'s decoder.
+    pub fn inference_arrays(&self, enc: &Encoded) -> inference::BatchArrays {
+        let (b, n, m) = (enc.batch, enc.n_pairs, 2 * enc.n_pairs + 1);
+        let stay_logit = (self.gate.as_ref().zip(enc.gate.as_ref())).map(|(gate, cache)| {
+            // Every node as the current one: the gate's inputs follow from it.
+            let device = self.device();
+            let rows = |f: &dyn Fn(usize) -> usize, stride: usize| {
+                let v: Vec<i64> = (0..b * m).map(|k| ((k / m) * stride + f(k % m)) as i64).collect();
+                Tensor::<1, Int>::from_data(TensorData::new(v, [b * m]), &device)
+            };
+            let cluster = |l: usize| role_of(l, n) as usize;
+            let other = |l: usize| if cluster(l) == 0 { 1 } else { 3 - cluster(l) };
+            decoder::to_vec(gate.logit(cache, b, m, rows(&|l| l, m), rows(&cluster, 3), rows(&other, 3)))
+        });
+        inference::BatchArrays {
+            n_pairs: n,
+            intra: self.intra.arrays(&enc.intra),
+            inter: (self.inter.as_ref().zip(enc.inter.as_ref())).map(|(d, c)| d.arrays(c)),
+            stay_logit,
+            mixture: self.config.mixture,
         }
     }
 

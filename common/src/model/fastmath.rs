@@ -1,0 +1,106 @@
+//! `exp` and `tanh` over slices, written so the compiler vectorises them.
+//!
+//! Why: the inference decoder's steps are short (tens of nodes), and libm's
+//! scalar `expf`/`tanhf` took a quarter of multi-start greedy at pdp80. These
+//! are the classic Cephes reduction (x = k ln 2 + r, |r| <= ln 2 / 2, a degree-6
+//! polynomial for e^r, 2^k from the exponent bits) with only adds, multiplies,
+//! conversions and selects, so every lane runs the same instructions. Relative
+//! error about 2e-7 (tested against libm below), far inside the 1e-4 the
+//! decoder is held to.
+
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+/// ln 2 split in two so k ln 2 is exact for the k that occur.
+const LN2_HI: f32 = 0.693_145_75;
+const LN2_LO: f32 = 1.428_606_8e-6;
+/// Adding then subtracting 1.5 * 2^23 rounds to the nearest integer (no SSE4.1 `round` needed).
+const ROUNDER: f32 = 12_582_912.0;
+
+/// e^x for one lane; below -87.3 it is 0 (as libm's underflow), above 88.3 it saturates.
+#[inline(always)]
+fn exp_lane(x: f32) -> f32 {
+    let xc = x.clamp(-87.3, 88.3);
+    let k = (xc * LOG2E + ROUNDER) - ROUNDER;
+    let r = (xc - k * LN2_HI) - k * LN2_LO;
+    let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let scale = f32::from_bits((((k as i32) + 127) as u32) << 23);
+    if x < -87.3 { 0.0 } else { p * scale }
+}
+
+/// x <- e^x for every element.
+#[inline(always)]
+pub fn exp_in_place(x: &mut [f32]) {
+    for v in x.iter_mut() {
+        *v = exp_lane(*v);
+    }
+}
+
+/// x <- c tanh(x) for every element, as c (1 - 2 / (e^{2x} + 1)).
+#[inline(always)]
+pub fn scaled_tanh_in_place(x: &mut [f32], c: f32) {
+    for v in x.iter_mut() {
+        *v = c * (1.0 - 2.0 / (exp_lane(2.0 * *v) + 1.0));
+    }
+}
+
+/// log(sum e^x), with the maximum shifted out; `buf` is scratch.
+#[inline(always)]
+pub fn log_sum_exp(x: &[f32], buf: &mut Vec<f32>) -> f32 {
+    let mut max = f32::NEG_INFINITY;
+    for &v in x {
+        max = max.max(v);
+    }
+    buf.clear();
+    buf.resize(x.len(), 0.0);
+    for (b, &v) in buf.iter_mut().zip(x) {
+        *b = v - max;
+    }
+    exp_in_place(buf);
+    let mut sum = 0.0;
+    for &b in buf.iter() {
+        sum += b;
+    }
+    max + sum.ln()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_matches_libm_to_a_few_ulp_and_underflows_to_zero() {
+        let xs: Vec<f32> = (-1997..=2000)
+            .map(|i| i as f32 * 0.0437)
+            .chain([0.0, -87.29, 88.0])
+            .collect();
+        let mut got = xs.clone();
+        exp_in_place(&mut got);
+        for (x, g) in xs.iter().zip(&got) {
+            let want = (*x as f64).exp();
+            assert!(((*g as f64) - want).abs() <= 4e-7 * want, "exp({x}) = {g}, libm {want}");
+        }
+        let mut tiny = [-87.4f32, -90.0, -1e9, f32::NEG_INFINITY];
+        exp_in_place(&mut tiny);
+        assert_eq!(tiny, [0.0; 4]);
+    }
+
+    #[test]
+    fn tanh_matches_libm_and_saturates() {
+        let xs: Vec<f32> = (-3000..=3000)
+            .map(|i| i as f32 * 0.01)
+            .chain([-1e6, 1e6, 1e-8])
+            .collect();
+        let mut got = xs.clone();
+        scaled_tanh_in_place(&mut got, 10.0);
+        for (x, g) in xs.iter().zip(&got) {
+            let want = 10.0 * (*x as f64).tanh();
+            assert!(((*g as f64) - want).abs() < 1e-5, "10 tanh({x}) = {g}, libm {want}");
+        }
+    }
+
+    #[test]
+    fn log_sum_exp_shifts_out_the_maximum() {
+        let x = [1000.0f32, 999.0, 0.0];
+        let want = 1000.0 + (1.0 + (-1.0f64).exp() + (-1000.0f64).exp()).ln();
+        assert!((log_sum_exp(&x, &mut Vec::new()) as f64 - want).abs() < 1e-4);
+    }
+}

@@ -1,0 +1,466 @@
+//! The dual decoder for inference (actors' rollouts, `learner eval`): the
+//! policy of [`super::Policy::log_probs`], recomputed on plain arrays one
+//! instance at a time, touching only the feasible nodes.
+//!
+//! Why a second implementation: decoding spends almost all of its time in the
+//! decoder (97 % of multi-start greedy at pdp80), and a step on burn tensors
+//! builds a dozen small tensors and does the whole glimpse for every node.
+//! Three identities of the same maths remove most of that work:
+//!
+//! 1. **Compatibility tables.** A pointer decoder's query is a sum of two
+//!    projections, `q = W_a a + W_b b`, so its compatibility with node j is
+//!    `(W_a a).k_j + (W_b b).k_j`, and its softmax weight is proportional to
+//!    `exp((W_a a).k_j) * exp((W_b b).k_j)`. Both factors are tabulated per
+//!    instance for every possible a and b ([`PointerTables`]); a step
+//!    multiplies two table rows. Each row is shifted by its maximum before the
+//!    `exp` (the softmax's normaliser absorbs the shift); where the product of
+//!    two shifted rows would underflow, the step recomputes the exact scores.
+//! 2. **Folded output projection.** The logit `u_j = (W_c g + b_c).h_j / sqrt(d)`
+//!    equals `g.(W_c^T h_j) / sqrt(d) + b_c.h_j / sqrt(d)`: one dot product per
+//!    node with precomputed keys instead of a d x d map per step.
+//! 3. **The gate per node.** The gate reads h_last and the means of the current
+//!    and the other cluster, all three fixed by the current node, so p_stay is
+//!    one number per node and instance ([`BatchArrays::stay_logit`]).
+//!
+//! Everything here is `#[inline(always)]` so that it compiles into the
+//! rollout's decode loop, which is built for several CPUs (see
+//! `rollout::decode_instance`).
+//!
+//! `tests/model.rs` checks these log-probabilities against the tensor path for
+//! every variant, mixture and start.
+
+use super::config::Mixture;
+use super::fastmath::{exp_in_place, log_sum_exp, scaled_tanh_in_place};
+use crate::instance::role_of;
+
+/// One pointer decoder's per-instance inputs for a batch, flattened row-major.
+#[derive(Clone, Debug)]
+pub struct PointerArrays {
+    pub(super) n_heads: usize,
+    pub(super) d: usize,
+    /// Nodes per instance.
+    pub(super) nodes: usize,
+    /// Rows of `qb` per instance (nodes for the intra decoder, 3 clusters for the inter one).
+    pub(super) b_rows: usize,
+    /// [B, N, d]: W_a applied to every node.
+    pub(super) qa: Vec<f32>,
+    /// [B, S, d]: W_b applied to every row of b's source.
+    pub(super) qb: Vec<f32>,
+    /// [B, heads, N, dk]
+    pub(super) k: Vec<f32>,
+    /// [B, heads, N, dk]
+    pub(super) v: Vec<f32>,
+    /// [B, N, d]: W_c^T h_j / sqrt(d), the logit keys with the output projection folded in.
+    pub(super) keys: Vec<f32>,
+    /// [B, N]: b_c . h_j / sqrt(d).
+    pub(super) key_bias: Vec<f32>,
+    pub(super) logit_clip: f32,
+}
+
+/// Everything the decoder needs for a batch of encoded instances.
+#[derive(Clone, Debug)]
+pub struct BatchArrays {
+    pub(super) n_pairs: usize,
+    pub(super) intra: PointerArrays,
+    /// With the gate, for the dual-decoder variants.
+    pub(super) inter: Option<PointerArrays>,
+    /// [B, N]: the gate's logit z (p_stay = sigmoid(z)) with the route at each node.
+    pub(super) stay_logit: Option<Vec<f32>>,
+    pub(super) mixture: Mixture,
+}
+
+impl BatchArrays {
+    /// The decoder of instance `b`: builds its compatibility tables.
+    #[inline(always)]
+    pub fn instance(&self, b: usize) -> InstanceDecoder<'_> {
+        let m = 2 * self.n_pairs + 1;
+        InstanceDecoder {
+            n_pairs: self.n_pairs,
+            intra: PointerTables::new(&self.intra, b),
+            inter: self.inter.as_ref().map(|a| PointerTables::new(a, b)),
+            stay_logit: self.stay_logit.as_ref().map(|z| &z[b * m..(b + 1) * m]),
+            mixture: self.mixture,
+            scratch: Scratch::default(),
+        }
+    }
+}
+
+/// One pointer decoder on one instance, with its compatibility tables.
+struct PointerTables<'a> {
+    arrays: &'a PointerArrays,
+    b: usize,
+    /// [N, heads, N]: exp(W_a h_a . k_j / sqrt(dk) - row max) for every a.
+    ea: Vec<f32>,
+    /// [S, heads, N]: the same for every row of W_b's source.
+    eb: Vec<f32>,
+}
+
+/// Buffers reused across steps.
+#[derive(Default)]
+struct Scratch {
+    /// [heads, F] softmax weights of the glimpse.
+    weights: Vec<f32>,
+    /// [d]
+    glimpse: Vec<f32>,
+    /// [F]
+    intra: Vec<f32>,
+    /// [F]
+    inter: Vec<f32>,
+    /// [F] for log-sum-exp.
+    exps: Vec<f32>,
+}
+
+impl<'a> PointerTables<'a> {
+    #[inline(always)]
+    fn new(arrays: &'a PointerArrays, b: usize) -> Self {
+        let (n, d) = (arrays.nodes, arrays.d);
+        let qa = &arrays.qa[b * n * d..(b + 1) * n * d];
+        let qb = &arrays.qb[b * arrays.b_rows * d..(b + 1) * arrays.b_rows * d];
+        PointerTables {
+            arrays,
+            b,
+            ea: arrays.exp_table(b, qa),
+            eb: arrays.exp_table(b, qb),
+        }
+    }
+
+    /// Log-probabilities of the `feasible` nodes (in that order, into `out`)
+    /// for the query W_a h_{a} + W_b src_{b}.
+    #[inline(always)]
+    fn log_probs(&self, a: usize, b_row: usize, feasible: &[usize], s: &mut Scratch, out: &mut Vec<f32>) {
+        let p = self.arrays;
+        let (n, d, heads) = (p.nodes, p.d, p.n_heads);
+        let dk = d / heads;
+        let f = feasible.len();
+        s.weights.clear();
+        s.weights.resize(heads * f, 0.0);
+        s.glimpse.clear();
+        s.glimpse.resize(d, 0.0);
+        for h in 0..heads {
+            let ra = &self.ea[(a * heads + h) * n..][..n];
+            let rb = &self.eb[(b_row * heads + h) * n..][..n];
+            let w = &mut s.weights[h * f..(h + 1) * f];
+            for (w, &j) in w.iter_mut().zip(feasible) {
+                *w = ra[j] * rb[j];
+            }
+            let mut sum = sum_of(w);
+            // Both factors are <= 1; their product underflows only when the
+            // feasible nodes are far below both rows' maxima: then the exact
+            // scores of this head, shifted by their own maximum.
+            if sum <= 1e-30 {
+                let query = self.query(a, b_row);
+                p.scores(self.b, &query, h, feasible.iter().copied(), w);
+                shift_exp(w);
+                sum = sum_of(w);
+            }
+            let v = &p.v[(self.b * heads + h) * n * dk..(self.b * heads + h + 1) * n * dk];
+            weighted_rows(w, 1.0 / sum, feasible, v, &mut s.glimpse[h * dk..(h + 1) * dk]);
+        }
+        // Plain loops rather than iterator adaptors here and below: `extend`
+        // with `map` compiles to a fold that is not inlined into the
+        // multiversioned decode loop, so it would run without AVX2.
+        out.clear();
+        out.resize(f, 0.0);
+        let keys = &p.keys[self.b * n * d..];
+        let bias = &p.key_bias[self.b * n..];
+        for (o, &j) in out.iter_mut().zip(feasible) {
+            *o = dot(&s.glimpse, &keys[j * d..(j + 1) * d]) + bias[j];
+        }
+        scaled_tanh_in_place(out, p.logit_clip);
+        log_softmax(out, &mut s.exps);
+    }
+
+    /// W_a h_a + W_b src_b, [d].
+    #[inline(always)]
+    fn query(&self, a: usize, b_row: usize) -> Vec<f32> {
+        let (n, d) = (self.arrays.nodes, self.arrays.d);
+        let qa = &self.arrays.qa[(self.b * n + a) * d..][..d];
+        let qb = &self.arrays.qb[(self.b * self.arrays.b_rows + b_row) * d..][..d];
+        qa.iter().zip(qb).map(|(x, y)| x + y).collect()
+    }
+}
+
+impl PointerArrays {
+    /// [rows, heads, N]: exp(compatibility - row max) of every row of `q`
+    /// ([rows, d]) with every node of instance b, per head.
+    #[inline(always)]
+    fn exp_table(&self, b: usize, q: &[f32]) -> Vec<f32> {
+        let (n, d) = (self.nodes, self.d);
+        let rows = q.len() / d;
+        let mut out = vec![0f32; rows * self.n_heads * n];
+        for (a, row) in out.chunks_exact_mut(self.n_heads * n).enumerate() {
+            for (h, row) in row.chunks_exact_mut(n).enumerate() {
+                self.scores(b, &q[a * d..(a + 1) * d], h, 0..n, row);
+                shift_exp(row);
+            }
+        }
+        out
+    }
+
+    /// Head h's scaled compatibilities of `query` [d] with nodes `nodes` of instance b, into `out`.
+    #[inline(always)]
+    fn scores(&self, b: usize, query: &[f32], h: usize, nodes: impl Iterator<Item = usize>, out: &mut [f32]) {
+        let dk = self.d / self.n_heads;
+        let scale = 1.0 / (dk as f32).sqrt();
+        let q = &query[h * dk..(h + 1) * dk];
+        let k = &self.k[(b * self.n_heads + h) * self.nodes * dk..];
+        for (o, j) in out.iter_mut().zip(nodes) {
+            *o = dot(q, &k[j * dk..(j + 1) * dk]) * scale;
+        }
+    }
+}
+
+/// The policy on one instance: tables built, ready for any number of steps.
+pub struct InstanceDecoder<'a> {
+    n_pairs: usize,
+    intra: PointerTables<'a>,
+    inter: Option<PointerTables<'a>>,
+    stay_logit: Option<&'a [f32]>,
+    mixture: Mixture,
+    scratch: Scratch,
+}
+
+impl InstanceDecoder<'_> {
+    /// log pi(j | first, last) for each `feasible` node j (into `out`, in that
+    /// order; `feasible` non-empty), and p_stay for the dual-decoder variants.
+    #[inline(always)]
+    pub fn log_probs(&mut self, first: usize, last: usize, feasible: &[usize], out: &mut Vec<f32>) -> Option<f32> {
+        let s = &mut self.scratch;
+        let mut intra = std::mem::take(&mut s.intra);
+        self.intra.log_probs(first, last, feasible, s, &mut intra);
+        let (Some(inter), Some(z)) = (&self.inter, self.stay_logit) else {
+            out.clear();
+            out.extend_from_slice(&intra);
+            s.intra = intra;
+            return None;
+        };
+        let cluster = role_of(last, self.n_pairs) as usize;
+        let mut lp_inter = std::mem::take(&mut s.inter);
+        inter.log_probs(last, cluster, feasible, s, &mut lp_inter);
+        let z = z[last];
+        // log p_stay and log (1 - p_stay) from the logit, finite at the extremes.
+        let (log_stay, log_switch) = (-softplus(-z), -softplus(z));
+        out.clear();
+        out.resize(feasible.len(), 0.0);
+        match self.mixture {
+            Mixture::Restricted => {
+                // The tensor path's disjoint selectors: the depot keeps P_intra,
+                // the current cluster p_stay P_intra, the other (1 - p_stay) P_inter.
+                for (o, (&j, (&a, &b))) in out.iter_mut().zip(feasible.iter().zip(intra.iter().zip(&lp_inter))) {
+                    *o = if j == 0 {
+                        a
+                    } else if role_of(j, self.n_pairs) as usize == cluster {
+                        a + log_stay
+                    } else {
+                        b + log_switch
+                    };
+                }
+                log_softmax(out, &mut s.exps);
+            }
+            Mixture::Plain => {
+                for (o, (&a, &b)) in out.iter_mut().zip(intra.iter().zip(&lp_inter)) {
+                    *o = log_add_exp(a + log_stay, b + log_switch);
+                }
+            }
+        }
+        s.intra = intra;
+        s.inter = lp_inter;
+        Some(1.0 / (1.0 + (-z).exp()))
+    }
+}
+
+/// In place: x - log sum exp(x).
+#[inline(always)]
+fn log_softmax(x: &mut [f32], buf: &mut Vec<f32>) {
+    let lse = log_sum_exp(x, buf);
+    x.iter_mut().for_each(|v| *v -= lse);
+}
+
+/// x <- exp(x - max x).
+#[inline(always)]
+fn shift_exp(x: &mut [f32]) {
+    let max = max_of(x);
+    for v in x.iter_mut() {
+        *v -= max;
+    }
+    exp_in_place(x);
+}
+
+#[inline(always)]
+fn max_of(x: &[f32]) -> f32 {
+    let mut max = f32::NEG_INFINITY;
+    for &v in x {
+        max = max.max(v);
+    }
+    max
+}
+
+/// The sum, with eight accumulators (see [`dot`]).
+#[inline(always)]
+fn sum_of(x: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let chunks = x.chunks_exact(8);
+    let mut tail = 0.0;
+    for &v in chunks.remainder() {
+        tail += v;
+    }
+    for c in chunks {
+        for l in 0..8 {
+            acc[l] += c[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// log(1 + e^x), stably.
+fn softplus(x: f32) -> f32 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
+fn log_add_exp(a: f32, b: f32) -> f32 {
+    a.max(b) + softplus(-(a - b).abs())
+}
+
+/// Dot product with eight independent accumulators, which the compiler keeps
+/// in one vector register (a single running sum would not vectorise).
+#[inline(always)]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// out = scale * sum_i w_i rows[i] for the rows `rows` of `v` ([N, out.len()]).
+///
+/// Eight channels at a time in a local accumulator, which stays in a
+/// register across the rows; accumulating into `out` itself made every row a
+/// store and a reload of it, and that memory round trip bounded the loop.
+#[inline(always)]
+fn weighted_rows(w: &[f32], scale: f32, rows: &[usize], v: &[f32], out: &mut [f32]) {
+    let dk = out.len();
+    let mut c = 0;
+    while c + 8 <= dk {
+        let mut acc = [0f32; 8];
+        for (&w, &j) in w.iter().zip(rows) {
+            let x = &v[j * dk + c..j * dk + c + 8];
+            for l in 0..8 {
+                acc[l] += w * x[l];
+            }
+        }
+        for l in 0..8 {
+            out[c + l] = scale * acc[l];
+        }
+        c += 8;
+    }
+    for (c, o) in out.iter_mut().enumerate().skip(c) {
+        let mut acc = 0.0;
+        for (&w, &j) in w.iter().zip(rows) {
+            acc += w * v[j * dk + c];
+        }
+        *o = scale * acc;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One instance of 3 pairs, 2 heads of 2 channels, hand-made arrays.
+    fn arrays(compat_boost: f32) -> PointerArrays {
+        let (n, d) = (7, 4);
+        let mut qa: Vec<f32> = (0..n * d).map(|i| ((i * 7) % 5) as f32 * 0.3 - 0.6).collect();
+        // A huge compatibility of every query with node 6 (through qa's and k's
+        // first channel): the shifted table rows underflow at every other node.
+        qa.iter_mut().step_by(d).for_each(|x| *x = compat_boost);
+        let mut k: Vec<f32> = (0..2 * n * 2).map(|i| ((i * 3) % 7) as f32 * 0.2 - 0.5).collect();
+        for h in 0..2 {
+            for j in 0..n {
+                k[(h * n + j) * 2] = if j == 6 { 1.0 } else { 0.0 };
+            }
+        }
+        PointerArrays {
+            n_heads: 2,
+            d,
+            nodes: n,
+            b_rows: n,
+            qb: (0..n * d).map(|i| ((i * 5) % 3) as f32 * 0.4 - 0.4).collect(),
+            qa,
+            v: (0..2 * n * 2).map(|i| ((i * 11) % 13) as f32 * 0.1 - 0.6).collect(),
+            k,
+            keys: (0..n * d).map(|i| ((i * 13) % 9) as f32 * 0.25 - 1.0).collect(),
+            key_bias: (0..n).map(|j| j as f32 * 0.1).collect(),
+            logit_clip: 10.0,
+        }
+    }
+
+    /// The same log-probabilities straight from the definition, in f64.
+    fn direct(p: &PointerArrays, a: usize, b: usize, feasible: &[usize]) -> Vec<f64> {
+        let (d, dk) = (p.d, p.d / p.n_heads);
+        let q: Vec<f64> = (0..d).map(|c| (p.qa[a * d + c] + p.qb[b * d + c]) as f64).collect();
+        let mut glimpse = vec![0f64; d];
+        for h in 0..p.n_heads {
+            let k = |j: usize, t: usize| p.k[(h * p.nodes + j) * dk + t] as f64;
+            let s: Vec<f64> = feasible
+                .iter()
+                .map(|&j| (0..dk).map(|t| q[h * dk + t] * k(j, t)).sum::<f64>() / (dk as f64).sqrt())
+                .collect();
+            let max = s.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let total: f64 = s.iter().map(|x| (x - max).exp()).sum();
+            for (x, &j) in s.iter().zip(feasible) {
+                for t in 0..dk {
+                    glimpse[h * dk + t] += (x - max).exp() / total * p.v[(h * p.nodes + j) * dk + t] as f64;
+                }
+            }
+        }
+        let x: Vec<f64> = feasible
+            .iter()
+            .map(|&j| {
+                let u = (0..d).map(|c| glimpse[c] * p.keys[j * d + c] as f64).sum::<f64>() + p.key_bias[j] as f64;
+                p.logit_clip as f64 * u.tanh()
+            })
+            .collect();
+        let max = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let lse = max + x.iter().map(|v| (v - max).exp()).sum::<f64>().ln();
+        x.iter().map(|v| v - lse).collect()
+    }
+
+    #[test]
+    fn tables_give_the_definitions_log_probs_even_where_they_underflow() {
+        let feasible = [1, 2, 4];
+        for boost in [0.5, 400.0] {
+            let p = arrays(boost);
+            let tables = PointerTables::new(&p, 0);
+            if boost > 100.0 {
+                let row = &tables.ea[(3 * 2) * 7..][..7];
+                assert!(row[..6].iter().all(|&e| e == 0.0), "the table row underflows: {row:?}");
+            }
+            let mut out = Vec::new();
+            for (a, b) in [(0, 0), (3, 5), (6, 2)] {
+                tables.log_probs(a, b, &feasible, &mut Scratch::default(), &mut out);
+                for (got, want) in out.iter().zip(direct(&p, a, b, &feasible)) {
+                    assert!(
+                        (*got as f64 - want).abs() < 1e-4,
+                        "boost {boost} ({a}, {b}): {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn dot_handles_tails() {
+        let a: Vec<f32> = (0..21).map(|i| i as f32).collect();
+        let b: Vec<f32> = (0..21).map(|i| (i % 4) as f32).collect();
+        let want: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+        assert_eq!(dot(&a, &b), want);
+    }
+}
