@@ -37,7 +37,7 @@ impl Default for OptimConfig {
             lr: 1e-4,
             grad_clip_norm: None,
             importance_weight: true,
-            chunk_elements: 8_000_000,
+            chunk_elements: 1_000_000,
         }
     }
 }

@@ -38,9 +38,18 @@ pub struct BenchOptions {
     /// Measure for about this long after a warm-up run.
     #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
+    /// Measured runs at least (after the warm-up), however long they take:
+    /// `--seconds 0 --min-runs 1` for a peak-memory figure of one step.
+    #[arg(long, default_value_t = 3)]
+    pub min_runs: usize,
     /// Encoder layers (the default model has 6).
     #[arg(long, default_value_t = 6)]
     pub layers: usize,
+    /// `train`: the learner's teacher-forced pass runs over chunks of
+    /// instances of at most about this many [query, node] elements (the
+    /// training config's `optim.chunk_elements`); it bounds the learner's memory.
+    #[arg(long, default_value_t = OptimConfig::default().chunk_elements)]
+    pub chunk_elements: usize,
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -71,7 +80,14 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
         n_layers: o.layers,
         ..PolicyConfig::default()
     };
-    let mut learner = Learner::new(&cfg, OptimConfig::default(), 0, &device);
+    if o.chunk_elements == 0 {
+        bail!("--chunk-elements must be at least 1");
+    }
+    let optim = OptimConfig {
+        chunk_elements: o.chunk_elements,
+        ..OptimConfig::default()
+    };
+    let mut learner = Learner::new(&cfg, optim, 0, &device);
     let mut generator = Generator::new(class, 0);
     let mut rng = Pcg64::seed(0);
     let mut once = |learner: &mut Learner| {
@@ -94,7 +110,7 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
     once(&mut learner); // warm-up
     let mut times = Vec::new();
     let end = Instant::now() + std::time::Duration::from_secs_f64(o.seconds);
-    while Instant::now() < end || times.len() < 3 {
+    while Instant::now() < end || times.len() < o.min_runs.max(1) {
         let t = Instant::now();
         once(&mut learner);
         times.push(t.elapsed().as_secs_f64());

@@ -1,7 +1,7 @@
 //! The Dynamic Dual-Decoder (paper Section 4.3): two pointer decoders and the
 //! gate that mixes them.
 
-use super::attention::{masked_log_softmax, merge_heads, scaled_dot_product, split_heads};
+use super::attention::{masked_log_softmax, masked_softmax, merge_heads, split_heads};
 use super::inference::PointerArrays;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -17,9 +17,15 @@ use burn::tensor::{Device, Int, Tensor};
 ///   its current cluster), b = h_last (the current node);
 /// * inter-cluster decoder: a = h_last, b = mean of h over the current node's cluster.
 ///
-/// The query is linear in a and b, so both maps are applied once per instance
-/// to every node (and every cluster mean) in [`PointerDecoder::precompute`];
-/// each decoding step then only gathers rows.
+/// Both maps are linear, so they are applied once per instance to every
+/// node (and cluster mean) in [`PointerDecoder::precompute`], and two more
+/// identities save work per query, which matters most in the learner's
+/// teacher-forced pass (every step of every rollout at once):
+/// * the glimpse's compatibilities are linear in the query, so each head's
+///   `(W_a a + W_b b) . k_j = (W_a a) . k_j + (W_b b) . k_j`: two tables of
+///   compatibilities, one row per possible a and b; a query adds two rows;
+/// * the output projection folds into the logit keys:
+///   `(g W_c + b_c) . h_j = g . (W_c h_j) + b_c . h_j`.
 #[derive(Module, Debug)]
 pub struct PointerDecoder {
     wq_a: Linear,
@@ -34,16 +40,19 @@ pub struct PointerDecoder {
 /// What a pointer decoder precomputes per batch of instances.
 #[derive(Clone, Debug)]
 pub struct PointerCache {
-    /// [B * N, d]: W_a applied to every node, flattened for row selection.
-    qa: Tensor<2>,
-    /// [B * S, d]: W_b applied to every node (S = N) or cluster mean (S = 3).
-    qb: Tensor<2>,
-    /// [B, heads, N, dk]
-    k: Tensor<4>,
+    /// [B, N, d]: W_a applied to every node.
+    qa: Tensor<3>,
+    /// [B, S, d]: W_b applied to every node (S = N) or cluster mean (S = 3).
+    qb: Tensor<3>,
+    /// [B, heads, dk, N]: the glimpse's keys, transposed.
+    k_t: Tensor<4>,
     /// [B, heads, N, dk]
     v: Tensor<4>,
-    /// [B, d, N]: the single-head logit keys (node embeddings, transposed).
+    /// [B, d, N]: the logit keys with the output projection folded in,
+    /// W_c h_j / sqrt(d) (W_c as burn stores it, [d_in, d_out]), transposed.
     keys_t: Tensor<3>,
+    /// [B, 1, N]: b_c . h_j / sqrt(d).
+    key_bias: Tensor<3>,
 }
 
 impl PointerDecoder {
@@ -63,13 +72,25 @@ impl PointerDecoder {
     /// h [B, N, d] (sources of a and the keys), b_source [B, S, d] (sources of b).
     pub fn precompute(&self, h: &Tensor<3>, b_source: &Tensor<3>) -> PointerCache {
         let [b, n, d] = h.dims();
-        let s = b_source.dims()[1];
+        let heads = self.n_heads;
+        let flat = h.clone().reshape([b * n, d]);
+        let key_scale = 1.0 / (d as f64).sqrt();
+        // u_j = (g W + b_c) . h_j = g . (W h_j) + b_c . h_j, with W [d_in, d_out].
+        let keys = flat
+            .clone()
+            .matmul(self.combine.weight.val().transpose())
+            .mul_scalar(key_scale);
+        let key_bias = match &self.combine.bias {
+            Some(bias) => flat.matmul(bias.val().reshape([d, 1])).mul_scalar(key_scale),
+            None => Tensor::zeros([b * n, 1], &h.device()),
+        };
         PointerCache {
-            qa: self.wq_a.forward(h.clone()).reshape([b * n, d]),
-            qb: self.wq_b.forward(b_source.clone()).reshape([b * s, d]),
-            k: split_heads(self.wk.forward(h.clone()), self.n_heads),
-            v: split_heads(self.wv.forward(h.clone()), self.n_heads),
-            keys_t: h.clone().swap_dims(1, 2),
+            qa: self.wq_a.forward(h.clone()),
+            qb: self.wq_b.forward(b_source.clone()),
+            k_t: split_heads(self.wk.forward(h.clone()), heads).swap_dims(2, 3),
+            v: split_heads(self.wv.forward(h.clone()), heads),
+            keys_t: keys.reshape([b, n, d]).swap_dims(1, 2),
+            key_bias: key_bias.reshape([b, 1, n]),
         }
     }
 
@@ -85,46 +106,41 @@ impl PointerDecoder {
         feasible: Tensor<3>,
     ) -> Tensor<3> {
         let [b, q, n] = feasible.dims();
-        let d = cache.qa.dims()[1];
-        let query = (cache.qa.clone().select(0, a_rows) + cache.qb.clone().select(0, b_rows)).reshape([b, q, d]);
-        let glimpse = scaled_dot_product(
-            split_heads(query, self.n_heads),
-            cache.k.clone(),
-            cache.v.clone(),
-            Some(feasible.clone().reshape([b, 1, q, n])),
-        );
-        let g = self.combine.forward(merge_heads(glimpse));
-        let u = g.matmul(cache.keys_t.clone()).div_scalar((d as f64).sqrt());
+        let heads = self.n_heads;
+        let scale = 1.0 / ((cache.qa.dims()[2] / heads) as f64).sqrt();
+        // [B * rows, heads * N]: row r's compatibility with node j at [r, h * N + j].
+        let table = |queries: &Tensor<3>| {
+            let rows = queries.dims()[1];
+            split_heads(queries.clone(), heads)
+                .matmul(cache.k_t.clone())
+                .mul_scalar(scale)
+                .swap_dims(1, 2)
+                .reshape([b * rows, heads * n])
+        };
+        let scores = (table(&cache.qa).select(0, a_rows) + table(&cache.qb).select(0, b_rows))
+            .reshape([b, q, heads, n])
+            .swap_dims(1, 2);
+        let weights = masked_softmax(scores, feasible.clone().reshape([b, 1, q, n]), 3);
+        let glimpse = merge_heads(weights.matmul(cache.v.clone()));
+        let u = glimpse.matmul(cache.keys_t.clone()) + cache.key_bias.clone();
         let clipped = u.tanh().mul_scalar(self.logit_clip);
         masked_log_softmax(clipped, feasible, 2)
     }
 
-    /// The cache as plain per-instance arrays for the inference decoder, with
-    /// the output projection folded into the logit keys (see [`super::inference`]).
+    /// The cache as plain per-instance arrays for the inference decoder (see [`super::inference`]).
     pub fn arrays(&self, cache: &PointerCache) -> PointerArrays {
-        let [b, d, n] = cache.keys_t.dims();
-        let scale = 1.0 / (d as f64).sqrt();
-        let h = cache.keys_t.clone().swap_dims(1, 2).reshape([b * n, d]);
-        // u_j = (g W + b_c) . h_j = g . (W h_j) + b_c . h_j, with W [d_in, d_out].
-        let keys = h
-            .clone()
-            .matmul(self.combine.weight.val().transpose())
-            .mul_scalar(scale);
-        let key_bias = match &self.combine.bias {
-            Some(bias) => h.matmul(bias.val().reshape([d, 1])).mul_scalar(scale),
-            None => Tensor::zeros([b * n, 1], &h.device()),
-        };
+        let [_, d, n] = cache.keys_t.dims();
         PointerArrays {
             n_heads: self.n_heads,
             d,
             nodes: n,
-            b_rows: cache.qb.dims()[0] / b,
+            b_rows: cache.qb.dims()[1],
             qa: to_vec(cache.qa.clone()),
             qb: to_vec(cache.qb.clone()),
-            k: to_vec(cache.k.clone()),
+            k: to_vec(cache.k_t.clone().swap_dims(2, 3)),
             v: to_vec(cache.v.clone()),
-            keys: to_vec(keys),
-            key_bias: to_vec(key_bias),
+            keys: to_vec(cache.keys_t.clone().swap_dims(1, 2)),
+            key_bias: to_vec(cache.key_bias.clone()),
             logit_clip: self.logit_clip as f32,
         }
     }
