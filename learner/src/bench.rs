@@ -5,7 +5,9 @@
 //! * `train`: sampling rollouts (one per pickup) on the inference backend, then
 //!   the teacher-forced learner step (forward with autodiff, backward, Adam);
 //! * `rollout`: the sampling decode alone;
-//! * `greedy`: multi-start greedy decode.
+//! * `greedy`: multi-start greedy decode;
+//! * `sample`: `--samples K` sampled tours per instance, as `learner eval
+//!   --decode sample:K` (no counterpart in the PyTorch script).
 //!
 //! Instances are uniform, as the reference's. The figure is the median over
 //! repeated runs after one warm-up.
@@ -23,6 +25,7 @@ pub enum What {
     Train,
     Rollout,
     Greedy,
+    Sample,
 }
 
 #[derive(Clone, Debug, clap::Args)]
@@ -38,6 +41,9 @@ pub struct BenchOptions {
     /// Measure for about this long after a warm-up run.
     #[arg(long, default_value_t = 20.0)]
     pub seconds: f64,
+    /// `sample`: tours per instance.
+    #[arg(long, default_value_t = 1280)]
+    pub samples: usize,
     /// Measured runs at least (after the warm-up), however long they take:
     /// `--seconds 0 --min-runs 1` for a peak-memory figure of one step.
     #[arg(long, default_value_t = 3)]
@@ -58,6 +64,9 @@ pub struct BenchResult {
     pub problem: String,
     pub batch: usize,
     pub layers: usize,
+    /// Tours per instance, for `sample`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub samples: Option<usize>,
     pub runs: usize,
     pub instances_per_s: f64,
     pub seconds_per_instance: f64,
@@ -80,6 +89,9 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
         n_layers: o.layers,
         ..PolicyConfig::default()
     };
+    if o.samples == 0 {
+        bail!("--samples must be at least 1");
+    }
     if o.chunk_elements == 0 {
         bail!("--chunk-elements must be at least 1");
     }
@@ -105,6 +117,15 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
             What::Greedy => {
                 rollout(&learner.inference_model(), &refs, &zeros, Decode::Greedy, &mut rng);
             }
+            What::Sample => {
+                rollout(
+                    &learner.inference_model(),
+                    &refs,
+                    &zeros,
+                    Decode::Sample(o.samples),
+                    &mut rng,
+                );
+            }
         }
     };
     once(&mut learner); // warm-up
@@ -122,10 +143,12 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
             What::Train => "train",
             What::Rollout => "rollout",
             What::Greedy => "greedy",
+            What::Sample => "sample",
         },
         problem: format!("pdp{m}"),
         batch: o.batch,
         layers: o.layers,
+        samples: (o.what == What::Sample).then_some(o.samples),
         runs: times.len(),
         instances_per_s: o.batch as f64 / med,
         seconds_per_instance: med / o.batch as f64,
