@@ -197,8 +197,9 @@ pub fn decode(
 /// decided steps. `rng` is given iff `decode` samples.
 ///
 /// Compiled twice, for the baseline CPU and for AVX2 with FMA, picked at run
-/// time: the decoder's arithmetic is inlined here, and AVX2's 8-lane vectors
-/// with fused multiply-adds roughly halve its time.
+/// time, with the decoder's arithmetic inlined here. Measured when added:
+/// pdp80 greedy 37.4 -> 38.1 instances/s, little, because the loop is bound by
+/// gathers over feasible nodes and short rows more than by vector width.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn decode_instance(
     arrays: &BatchArrays,

@@ -202,15 +202,14 @@ impl Policy {
     pub fn inference_arrays(&self, enc: &Encoded) -> inference::BatchArrays {
         let (b, n, m) = (enc.batch, enc.n_pairs, 2 * enc.n_pairs + 1);
         let stay_logit = (self.gate.as_ref().zip(enc.gate.as_ref())).map(|(gate, cache)| {
-            // Every node as the current one: the gate's inputs follow from it.
+            // Every node as the current one (query k of an instance is node k % m):
+            // the gate's inputs follow from it.
             let device = self.device();
-            let rows = |f: &dyn Fn(usize) -> usize, stride: usize| {
-                let v: Vec<i64> = (0..b * m).map(|k| ((k / m) * stride + f(k % m)) as i64).collect();
-                Tensor::<1, Int>::from_data(TensorData::new(v, [b * m]), &device)
-            };
-            let cluster = |l: usize| role_of(l, n) as usize;
-            let other = |l: usize| if cluster(l) == 0 { 1 } else { 3 - cluster(l) };
-            decoder::to_vec(gate.logit(cache, b, m, rows(&|l| l, m), rows(&cluster, 3), rows(&other, 3)))
+            let rows = |row_of: &dyn Fn(usize) -> usize, stride: usize| row_indices(b, m, stride, row_of, &device);
+            let last = |k: usize| k % m;
+            let cluster = |k: usize| cluster_of(last(k), n);
+            let other = |k: usize| other_cluster(cluster(k));
+            decoder::to_vec(gate.logit(cache, b, m, rows(&last, m), rows(&cluster, 3), rows(&other, 3)))
         });
         inference::BatchArrays {
             n_pairs: n,
@@ -226,10 +225,7 @@ impl Policy {
         let device = self.device();
         let (b, qn, n, m) = (enc.batch, q.per_instance, enc.n_pairs, 2 * enc.n_pairs + 1);
         assert_eq!(q.last.len(), b * qn, "queries are [B, Q]");
-        let rows = |node_of: &dyn Fn(usize) -> usize, stride: usize| {
-            let v: Vec<i64> = (0..b * qn).map(|k| ((k / qn) * stride + node_of(k)) as i64).collect();
-            Tensor::<1, Int>::from_data(TensorData::new(v, [b * qn]), &device)
-        };
+        let rows = |row_of: &dyn Fn(usize) -> usize, stride: usize| row_indices(b, qn, stride, row_of, &device);
         let feasible: Vec<f32> = q.infeasible.iter().map(|&x| (!x) as u8 as f32).collect();
         let feasible = Tensor::<3>::from_data(TensorData::new(feasible, [b, qn, m]), &device);
         let first_rows = rows(&|k| q.first[k], m);
@@ -245,9 +241,8 @@ impl Policy {
                 p_stay: None,
             };
         };
-        let cluster = |k: usize| role_of(q.last[k], n) as usize;
-        // The other customer cluster: pickups when at the depot, else the opposite one.
-        let other = |k: usize| if cluster(k) == 0 { 1 } else { 3 - cluster(k) };
+        let cluster = |k: usize| cluster_of(q.last[k], n);
+        let other = |k: usize| other_cluster(cluster(k));
         let lp_inter = inter.log_probs(inter_cache, last_rows.clone(), rows(&cluster, 3), feasible.clone());
         let z = gate.logit(gate_cache, b, qn, last_rows, rows(&cluster, 3), rows(&other, 3));
         // log p_stay and log (1 - p_stay) straight from the logit: finite even
@@ -265,7 +260,7 @@ impl Policy {
                 let stay: Vec<f32> = (0..b * qn * m)
                     .map(|k| {
                         let (query, node) = (k / m, k % m);
-                        (node != 0 && role_of(node, n) as usize == cluster(query)) as u8 as f32
+                        (node != 0 && cluster_of(node, n) == cluster(query)) as u8 as f32
                     })
                     .collect();
                 let stay = Tensor::<3>::from_data(TensorData::new(stay, [b, qn, m]), &device);
@@ -283,6 +278,23 @@ impl Policy {
             p_stay: Some(burn::tensor::activation::sigmoid(z)),
         }
     }
+}
+
+/// [B * Q] row indices into a cache of `stride` rows per instance: query k
+/// (instance k / q) takes its instance's row `row_of(k)`.
+fn row_indices(b: usize, q: usize, stride: usize, row_of: &dyn Fn(usize) -> usize, device: &Device) -> Tensor<1, Int> {
+    let v: Vec<i64> = (0..b * q).map(|k| ((k / q) * stride + row_of(k)) as i64).collect();
+    Tensor::<1, Int>::from_data(TensorData::new(v, [b * q]), device)
+}
+
+/// The cluster (0 depot, 1 pickups, 2 deliveries) of a node.
+fn cluster_of(node: usize, n_pairs: usize) -> usize {
+    role_of(node, n_pairs) as usize
+}
+
+/// The other customer cluster: pickups when at the depot, else the opposite one.
+fn other_cluster(cluster: usize) -> usize {
+    if cluster == 0 { 1 } else { 3 - cluster }
 }
 
 /// log(exp(a) + exp(b)), stably: max(a, b) + log(1 + exp(-|a - b|)).
