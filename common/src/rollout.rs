@@ -128,6 +128,17 @@ impl RouteState {
         node != 0 && !self.visited[node] && (node <= self.n || self.visited[node - self.n])
     }
 
+    /// Replaces `out` with the feasible nodes, in increasing order.
+    #[inline]
+    pub fn feasible_nodes(&self, out: &mut Vec<usize>) {
+        out.clear();
+        for v in 1..=2 * self.n {
+            if self.feasible(v) {
+                out.push(v);
+            }
+        }
+    }
+
     /// Appends the mask row ([N], true = infeasible) to `out`.
     pub fn push_mask(&self, out: &mut Vec<bool>) {
         out.extend((0..=2 * self.n).map(|v| !self.feasible(v)));
@@ -223,12 +234,7 @@ fn decode_instance(
         }
         let mut log_prob = 0f64;
         for _step in decided_steps(n, first.is_some()) {
-            feasible.clear();
-            for v in 1..=2 * n {
-                if s.feasible(v) {
-                    feasible.push(v);
-                }
-            }
+            s.feasible_nodes(&mut feasible);
             if let Some(stay) = policy.log_probs(s.first, s.last, &feasible, &mut lp) {
                 stay_sum += stay as f64;
                 stay_count += 1;

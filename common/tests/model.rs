@@ -134,8 +134,9 @@ fn the_inference_decoder_gives_the_tensor_paths_policy_at_every_step() {
             for _ in 0..refs.len() {
                 for len in 0..per_instance {
                     let mut s = RouteState::new(n);
+                    let mut feasible = Vec::new();
                     for _ in 0..len {
-                        let feasible: Vec<usize> = (1..m).filter(|&v| s.feasible(v)).collect();
+                        s.feasible_nodes(&mut feasible);
                         s.visit(feasible[rng.next_u64() as usize % feasible.len()]);
                     }
                     q.first.push(s.first);
@@ -153,7 +154,8 @@ fn the_inference_decoder_gives_the_tensor_paths_policy_at_every_step() {
                 let mut decoder = arrays.instance(b);
                 for (i, s) in chunk.iter().enumerate() {
                     let k = b * per_instance + i;
-                    let feasible: Vec<usize> = (0..m).filter(|&v| s.feasible(v)).collect();
+                    let mut feasible = Vec::new();
+                    s.feasible_nodes(&mut feasible);
                     let stay = decoder.log_probs(s.first, s.last, &feasible, &mut lp);
                     for (&j, got) in feasible.iter().zip(&lp) {
                         let w = want[k * m + j];
