@@ -27,7 +27,8 @@ pub struct OptimConfig {
     /// The teacher-forced pass runs on chunks of instances whose
     /// queries x nodes (P x T x N per instance) stay under this many elements,
     /// gradients accumulated: it bounds the learner's memory (about 320 bytes
-    /// per element were measured with the default model).
+    /// per element were measured with the default model). One chunk runs on
+    /// each of rayon's threads at a time, so up to that many are in memory.
     pub chunk_elements: usize,
 }
 
@@ -66,6 +67,15 @@ pub struct StepStats {
     pub best_cost: f64,
     /// Mean importance weight applied (1 when on-policy).
     pub mean_weight: f64,
+}
+
+/// What [`Learner::gradients`] returns.
+pub struct BatchGradients {
+    pub grads: GradientsParams,
+    /// The batch's loss.
+    pub loss: f64,
+    /// The sum of the importance weights over the batch's trajectories.
+    pub weight_sum: f64,
 }
 
 #[derive(Debug, Error)]
@@ -144,17 +154,23 @@ impl Learner {
 
     /// Teacher-forced log pi of each trajectory, [B, P] (autodiff graph attached).
     pub fn trajectory_log_probs(&self, traj: &Trajectories) -> Tensor<2> {
+        self.log_probs_of(&self.model, traj)
+    }
+
+    /// [`Learner::trajectory_log_probs`] under `model`: the learner's policy
+    /// or a fork of it (the same weights on leaves of their own).
+    fn log_probs_of(&self, model: &Policy, traj: &Trajectories) -> Tensor<2> {
         let n = traj.instances[0].n_pairs();
         let (b, p) = (traj.instances.len(), traj.per_instance);
-        let forced = self.model.config().pomo_start == PomoStart::Pickups;
+        let forced = model.config().pomo_start == PomoStart::Pickups;
         let (queries, chosen) = teacher_forcing(n, forced, p, &traj.actions);
         let t = queries.per_instance / p;
         if t == 0 {
             // One pair with a forced start: nothing was decided, log pi = 0.
             return Tensor::zeros([b, p], &self.device);
         }
-        let enc = self.model.encode(&traj.instances, &vec![0; b]);
-        let out = self.model.log_probs(&enc, &queries);
+        let enc = model.encode(&traj.instances, &vec![0; b]);
+        let out = model.log_probs(&enc, &queries);
         let idx: Vec<i64> = chosen.iter().map(|&c| c as i64).collect();
         let idx = Tensor::<3, Int>::from_data(TensorData::new(idx, [b, p * t, 1]), &self.device);
         out.log_probs
@@ -169,8 +185,13 @@ impl Learner {
     /// w = min(1, pi/mu), detached, for trajectories from older weights;
     /// loss = -mean(w * advantage * log pi). Returns (loss, w).
     pub fn loss(&self, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
+        self.loss_of(&self.model, traj)
+    }
+
+    /// [`Learner::loss`] under `model` (see [`Learner::log_probs_of`]).
+    fn loss_of(&self, model: &Policy, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
         let (b, p) = (traj.instances.len(), traj.per_instance);
-        let log_pi = self.trajectory_log_probs(traj);
+        let log_pi = self.log_probs_of(model, traj);
         let tensor = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, p]), &self.device);
         let cost = tensor(traj.costs.iter().map(|&c| c as f32).collect());
         let reward = cost.neg();
@@ -185,35 +206,64 @@ impl Learner {
         (loss, weight)
     }
 
-    /// One learner step: the loss, its gradients (accumulated over chunks of
-    /// instances, each chunk's mean loss weighted by its share of the batch,
-    /// so the sum is the batch's loss), Adam.
-    pub fn train_step(&mut self, traj: &Trajectories) -> StepStats {
+    /// The gradients of [`Learner::loss`] over the batch, computed in chunks
+    /// of instances (each chunk's mean loss weighted by its share of the
+    /// batch, so the chunks' sum is the batch's loss), with the loss and the
+    /// sum of importance weights.
+    pub fn gradients(&self, traj: &Trajectories) -> BatchGradients {
         let (b, p) = (traj.instances.len(), traj.per_instance);
         let n = traj.instances[0].n_pairs();
         let per_instance = p * (2 * n) * (2 * n + 1);
-        let chunk = (self.config.chunk_elements / per_instance.max(1)).clamp(1, b);
+        let threads = rayon::current_num_threads().max(1);
+        let chunks = chunk_ranges(b, per_instance, self.config.chunk_elements, threads);
         let mut accumulator = GradientsAccumulator::<Policy>::new();
-        let (mut loss_value, mut weight_sum) = (0.0, 0.0);
+        let (mut loss, mut weight_sum) = (0.0, 0.0);
+        // burn's CPU kernels at these sizes run on one thread, so the chunks
+        // (independent forward and backward passes) run side by side, one per
+        // thread; their gradients are summed in chunk order, so the result
+        // does not depend on which thread finished first.
+        for wave in chunks.chunks(threads) {
+            use rayon::prelude::*;
+            let parts: Vec<(f64, f64, GradientsParams)> = wave
+                .par_iter()
+                .map(|range| {
+                    // Fresh leaves with the same parameter ids: chunks sharing
+                    // one leaf would share one autodiff graph and its lock.
+                    let model = self.model.clone().fork(&self.device);
+                    let part = traj.slice(range.clone());
+                    let share = part.instances.len() as f64 / b as f64;
+                    let (loss, weight) = self.loss_of(&model, &part);
+                    let loss = loss.mul_scalar(share);
+                    let (l, w) = (scalar(&loss), scalar(&weight.sum()));
+                    (l, w, GradientsParams::from_grads(loss.backward(), &model))
+                })
+                .collect();
+            for (l, w, grads) in parts {
+                loss += l;
+                weight_sum += w;
+                accumulator.accumulate(&self.model, grads);
+            }
+        }
+        BatchGradients {
+            grads: accumulator.grads(),
+            loss,
+            weight_sum,
+        }
+    }
+
+    /// One learner step: [`Learner::gradients`], then Adam.
+    pub fn train_step(&mut self, traj: &Trajectories) -> StepStats {
+        let (b, p) = (traj.instances.len(), traj.per_instance);
         let forced = self.model.config().pomo_start == PomoStart::Pickups;
         // A class whose every step is forced (one pair, pickup start) has
         // nothing to learn: the step is counted and the weights kept.
-        let decides = !decided_steps(n, forced).is_empty();
-        for start in (0..b).step_by(chunk).filter(|_| decides) {
-            let part = traj.slice(start..(start + chunk).min(b));
-            let share = part.instances.len() as f64 / b as f64;
-            let (loss, weight) = self.loss(&part);
-            let loss = loss.mul_scalar(share);
-            loss_value += scalar(&loss);
-            weight_sum += scalar(&weight.sum());
-            let grads = GradientsParams::from_grads(loss.backward(), &self.model);
-            accumulator.accumulate(&self.model, grads);
-        }
-        if decides {
-            self.model = self.optim.step(self.config.lr, self.model.clone(), accumulator.grads());
+        let (loss_value, weight_sum) = if decided_steps(traj.instances[0].n_pairs(), forced).is_empty() {
+            (0.0, (b * p) as f64)
         } else {
-            weight_sum = (b * p) as f64;
-        }
+            let g = self.gradients(traj);
+            self.model = self.optim.step(self.config.lr, self.model.clone(), g.grads);
+            (g.loss, g.weight_sum)
+        };
         self.step += 1;
         let best: f64 = traj
             .costs
@@ -281,6 +331,20 @@ impl Learner {
         learner.seed = state.seed;
         Ok(learner)
     }
+}
+
+/// The instance ranges of a batch of `b` instances for the teacher-forced
+/// pass: at least `threads` of them (so every thread gets one), and each
+/// small enough that `per_instance` elements per instance stay under
+/// `chunk_elements`.
+fn chunk_ranges(b: usize, per_instance: usize, chunk_elements: usize, threads: usize) -> Vec<std::ops::Range<usize>> {
+    let by_memory = (chunk_elements / per_instance.max(1)).clamp(1, b.max(1));
+    let count = b.div_ceil(by_memory).max(threads).min(b).max(1);
+    // Sizes differ by at most one instance, so parallel chunks finish together.
+    (0..count)
+        .map(|k| (k * b / count)..((k + 1) * b / count))
+        .filter(|r| !r.is_empty())
+        .collect()
 }
 
 /// A policy's weights as bytes (burnpack format).
@@ -473,6 +537,29 @@ impl<'a> Trajectories<'a> {
             actions: batch.rollouts.iter().map(|r| r.actions.clone()).collect(),
             behaviour_log_prob: batch.rollouts.iter().map(|r| r.log_prob).collect(),
             costs: batch.rollouts.iter().map(|r| r.cost).collect(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::chunk_ranges;
+
+    #[test]
+    fn chunk_ranges_cover_the_batch_within_the_memory_bound_and_feed_every_thread() {
+        for (b, per, limit, threads) in [
+            (64, 4200, 1_000_000, 2),
+            (64, 259_200, 1_000_000, 2),
+            (5, 10, 1, 4),
+            (1, 10, 1000, 8),
+        ] {
+            let r = chunk_ranges(b, per, limit, threads);
+            let covered: Vec<usize> = r.iter().flat_map(|r| r.clone()).collect();
+            assert_eq!(covered, (0..b).collect::<Vec<_>>(), "{b} {per} {limit} {threads}");
+            assert!(r.len() >= threads.min(b), "{r:?}");
+            let biggest = r.iter().map(|r| r.len()).max().unwrap();
+            assert!(biggest == 1 || biggest * per <= limit, "{r:?}");
+            assert!(biggest - r.iter().map(|r| r.len()).min().unwrap() <= 1, "{r:?}");
         }
     }
 }

@@ -231,6 +231,73 @@ fn gradients_are_finite_and_nonzero_for_every_parameter() {
     }
 }
 
+/// Compares every parameter's gradient in `grads` with `reference`'s.
+struct GradCompare<'a> {
+    grads: &'a GradientsParams,
+    reference: &'a GradientsParams,
+    checked: usize,
+    worst: f32,
+}
+
+impl ModuleVisitor for GradCompare<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let read = |g: &GradientsParams| -> Vec<f32> {
+            let t = g.get::<D>(param.id).expect("a gradient for every parameter");
+            t.into_data().try_into_vec::<f32>().unwrap()
+        };
+        let (a, r) = (read(self.grads), read(self.reference));
+        // The floor: biases ahead of an instance norm have gradients that
+        // are zero but for rounding (up to 3e-7 here), which no relative test can hold.
+        let scale = r.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-3);
+        for (x, y) in a.iter().zip(&r) {
+            self.worst = self.worst.max((x - y).abs() / scale);
+        }
+        self.checked += 1;
+    }
+}
+
+#[test]
+fn chunks_run_in_parallel_give_the_gradients_of_the_whole_batch() {
+    let insts = instances(6, Distribution::Uniform, 13, 5);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let per_instance_chunks = OptimConfig {
+        chunk_elements: 1,
+        ..OptimConfig::default()
+    };
+    let learner = Learner::new(&cfg, per_instance_chunks, 8, &device());
+    let batch = rollout(
+        &learner.inference_model(),
+        &refs,
+        &[0; 5],
+        Decode::Sample(6),
+        &mut Pcg64::seed(9),
+    );
+    let traj = Trajectories::from_rollouts(refs.clone(), &batch);
+    let chunked = learner.gradients(&traj);
+    let (loss, _) = learner.loss(&traj);
+    let whole_loss: f32 = loss.clone().into_data().try_into_vec::<f32>().unwrap()[0];
+    let whole = GradientsParams::from_grads(loss.backward(), &learner.model);
+    assert!(
+        (chunked.loss - whole_loss as f64).abs() < 1e-5,
+        "{} vs {whole_loss}",
+        chunked.loss
+    );
+    let mut cmp = GradCompare {
+        grads: &chunked.grads,
+        reference: &whole,
+        checked: 0,
+        worst: 0.0,
+    };
+    learner.model.visit(&mut cmp);
+    assert!(cmp.checked > 20, "only {} parameters", cmp.checked);
+    assert!(
+        cmp.worst < 1e-3,
+        "largest gradient difference {} of the parameter's scale",
+        cmp.worst
+    );
+}
+
 #[test]
 fn checkpoint_round_trip_gives_identical_outputs_and_state() {
     let insts = instances(5, Distribution::Cluster, 8, 4);
