@@ -9,7 +9,7 @@
 
 use crate::instance::{Instance, role_of};
 use crate::model::inference::BatchArrays;
-use crate::model::{Encoded, Policy, PomoStart};
+use crate::model::{Policy, PomoStart};
 use crate::rng::Pcg64;
 use crate::tour::tour_cost;
 
@@ -162,36 +162,45 @@ impl RouteState {
     }
 }
 
-/// Decodes `per_instance` rollouts for every instance of `enc` (instances in
-/// the same order), sampling from `rng` when `decode` samples. `instances`
-/// are the original instances (their coordinates price the tours).
+/// Decodes `per_instance` rollouts for every instance of `parts` (the
+/// inference arrays of consecutive slices of the batch, in order), sampling
+/// from `rng` when `decode` samples. `instances` are the original instances
+/// (their coordinates price the tours).
 ///
 /// Instances decode in parallel, each on its own random stream drawn from
 /// `rng` in instance order, so the result does not depend on the threads.
 pub fn decode(
     policy: &Policy,
-    enc: &Encoded,
+    parts: &[BatchArrays],
     instances: &[&Instance],
     decode: Decode,
     rng: &mut Pcg64,
 ) -> RolloutBatch {
     use rayon::prelude::*;
-    let arrays = policy.inference_arrays(enc);
     let start = policy.config().pomo_start;
-    let p = rollouts_per_instance(enc.n_pairs, decode);
-    let seeds: Vec<Option<u64>> = (0..enc.batch)
+    let p = rollouts_per_instance(instances[0].n_pairs(), decode);
+    // (part, index within it) of every instance of the batch.
+    let located: Vec<(usize, usize)> = parts
+        .iter()
+        .enumerate()
+        .flat_map(|(k, a)| (0..a.batch()).map(move |b| (k, b)))
+        .collect();
+    assert_eq!(located.len(), instances.len(), "one instance per encoded row");
+    let seeds: Vec<Option<u64>> = located
+        .iter()
         .map(|_| matches!(decode, Decode::Sample(_)).then(|| rng.next_u64()))
         .collect();
     let per_instance: Vec<(Vec<Rollout>, f64, usize)> = seeds
         .into_par_iter()
+        .zip(located)
         .enumerate()
-        .map(|(b, seed)| {
+        .map(|(i, (seed, (k, b)))| {
             let mut rng = seed.map(Pcg64::seed);
-            decode_instance(&arrays, b, instances[b], p, start, decode, rng.as_mut())
+            decode_instance(&parts[k], b, instances[i], p, start, decode, rng.as_mut())
         })
         .collect();
     let (mut stay_sum, mut stay_count) = (0.0, 0usize);
-    let mut rollouts = Vec::with_capacity(enc.batch * p);
+    let mut rollouts = Vec::with_capacity(instances.len() * p);
     for (r, sum, count) in per_instance {
         rollouts.extend(r);
         stay_sum += sum;
@@ -284,7 +293,25 @@ fn sample(log_probs: &[f32], rng: &mut Pcg64) -> usize {
 }
 
 /// Encodes and decodes in one call, each instance under symmetry `syms[i]`.
+///
+/// burn's encoder runs on one thread at these sizes, so the batch is encoded
+/// in one slice per rayon thread, side by side (instances are encoded
+/// independently: the slices give what the whole batch would).
 pub fn rollout(policy: &Policy, instances: &[&Instance], syms: &[usize], how: Decode, rng: &mut Pcg64) -> RolloutBatch {
-    let enc = policy.encode(instances, syms);
-    decode(policy, &enc, instances, how, rng)
+    use rayon::prelude::*;
+    let parts: Vec<BatchArrays> = even_ranges(instances.len(), rayon::current_num_threads())
+        .into_par_iter()
+        .map(|r| policy.inference_arrays(&policy.encode(&instances[r.clone()], &syms[r])))
+        .collect();
+    decode(policy, &parts, instances, how, rng)
+}
+
+/// `0..len` cut into `parts` consecutive ranges (fewer when `len` is
+/// smaller) whose sizes differ by at most one.
+pub fn even_ranges(len: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
+    let count = parts.clamp(1, len.max(1));
+    (0..count)
+        .map(|k| (k * len / count)..((k + 1) * len / count))
+        .filter(|r| !r.is_empty())
+        .collect()
 }

@@ -339,12 +339,8 @@ impl Learner {
 /// `chunk_elements`.
 fn chunk_ranges(b: usize, per_instance: usize, chunk_elements: usize, threads: usize) -> Vec<std::ops::Range<usize>> {
     let by_memory = (chunk_elements / per_instance.max(1)).clamp(1, b.max(1));
-    let count = b.div_ceil(by_memory).max(threads).min(b).max(1);
     // Sizes differ by at most one instance, so parallel chunks finish together.
-    (0..count)
-        .map(|k| (k * b / count)..((k + 1) * b / count))
-        .filter(|r| !r.is_empty())
-        .collect()
+    crate::rollout::even_ranges(b, b.div_ceil(by_memory).max(threads))
 }
 
 /// A policy's weights as bytes (burnpack format).

@@ -517,3 +517,26 @@ fn a_single_pair_class_trains_without_decisions() {
         assert!(losses.iter().all(|l| l.is_finite()), "{start:?}: {losses:?}");
     }
 }
+
+#[test]
+fn rollouts_do_not_depend_on_the_thread_count() {
+    // `rollout` encodes one slice of the batch per thread and draws one
+    // random stream per instance: 1 and 3 threads must give the same tours.
+    let insts = instances(7, Distribution::Uniform, 17, 7);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let policy = Learner::new(&cfg, OptimConfig::default(), 4, &device()).inference_model();
+    let syms = [0, 1, 2, 3, 4, 5, 6];
+    let run = |threads: usize, how: Decode| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| rollout(&policy, &refs, &syms, how, &mut Pcg64::seed(12)))
+    };
+    for how in [Decode::Greedy, Decode::Sample(5)] {
+        let (one, three) = (run(1, how), run(3, how));
+        assert_eq!(one.rollouts.len(), 7 * one.per_instance);
+        for (a, b) in one.rollouts.iter().zip(&three.rollouts) {
+            assert_eq!(a.actions, b.actions, "{how:?}");
+            assert!((a.log_prob - b.log_prob).abs() < 1e-4, "{how:?}: {} vs {}", a.log_prob, b.log_prob);
+        }
+    }
+}

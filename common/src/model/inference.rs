@@ -70,6 +70,11 @@ pub struct BatchArrays {
 }
 
 impl BatchArrays {
+    /// The number of instances.
+    pub fn batch(&self) -> usize {
+        self.intra.key_bias.len() / self.intra.nodes
+    }
+
     /// The decoder of instance `b`: builds its compatibility tables.
     #[inline(always)]
     pub fn instance(&self, b: usize) -> InstanceDecoder<'_> {
