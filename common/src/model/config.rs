@@ -42,6 +42,12 @@ pub enum InputFeatures {
     /// the coordinates of their cluster's mean (19 values).
     #[default]
     Rich,
+    /// `rich` plus the eight transforms of the node's partner (its delivery for
+    /// a pickup, its pickup for a delivery: 35 values). Not in the paper or
+    /// the code: there, nothing in the encoder says which delivery pairs with
+    /// which pickup (only the decoder's mask does, once a pickup is visited),
+    /// which costs little on `cluster` instances and a lot on `uniform` ones.
+    Paired,
     /// The paper's text (Section 4.1): coordinates and cluster id (3 values).
     Simple,
 }
@@ -49,13 +55,14 @@ pub enum InputFeatures {
 impl InputFeatures {
     pub fn depot_dim(self) -> usize {
         match self {
-            InputFeatures::Rich => 16,
+            InputFeatures::Rich | InputFeatures::Paired => 16,
             InputFeatures::Simple => 3,
         }
     }
     pub fn node_dim(self) -> usize {
         match self {
             InputFeatures::Rich => 19,
+            InputFeatures::Paired => 35,
             InputFeatures::Simple => 3,
         }
     }

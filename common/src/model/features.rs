@@ -65,7 +65,7 @@ pub fn features(instances: &[&Instance], syms: &[usize], kind: InputFeatures) ->
         };
         let (pickup_mean, delivery_mean) = (mean(1..n + 1), mean(n + 1..2 * n + 1));
         match kind {
-            InputFeatures::Rich => {
+            InputFeatures::Rich | InputFeatures::Paired => {
                 let eight = |p: [f32; 2], out: &mut Vec<f32>| {
                     for i in 0..8 {
                         out.extend_from_slice(&symmetry(i, p));
@@ -81,6 +81,9 @@ pub fn features(instances: &[&Instance], syms: &[usize], kind: InputFeatures) ->
                     };
                     nodes.push(demand);
                     nodes.extend_from_slice(&m);
+                    if kind == InputFeatures::Paired {
+                        eight(c[inst.partner(j).expect("a customer")], &mut nodes);
+                    }
                 }
             }
             InputFeatures::Simple => {
@@ -96,5 +99,26 @@ pub fn features(instances: &[&Instance], syms: &[usize], kind: InputFeatures) ->
         nodes,
         batch: instances.len(),
         n_pairs: n,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paired_features_append_the_partners_transforms_to_rich_ones() {
+        let inst = Instance::new("t", [0.5, 0.5], &[[0.1, 0.2], [0.3, 0.4]], &[[0.9, 0.8], [0.7, 0.6]]).unwrap();
+        let rich = features(&[&inst], &[3], InputFeatures::Rich);
+        let paired = features(&[&inst], &[3], InputFeatures::Paired);
+        let (fr, fp) = (InputFeatures::Rich.node_dim(), InputFeatures::Paired.node_dim());
+        assert_eq!(rich.depot, paired.depot);
+        for j in 1..=4 {
+            let (r, p) = (&rich.nodes[(j - 1) * fr..j * fr], &paired.nodes[(j - 1) * fp..j * fp]);
+            assert_eq!(&p[..fr], r, "node {j}: the rich part");
+            // The partner's own rich features start with the same eight transforms.
+            let k = inst.partner(j).unwrap();
+            assert_eq!(&p[fr..], &rich.nodes[(k - 1) * fr..(k - 1) * fr + 16], "node {j}");
+        }
     }
 }
