@@ -536,7 +536,12 @@ fn rollouts_do_not_depend_on_the_thread_count() {
         assert_eq!(one.rollouts.len(), 7 * one.per_instance);
         for (a, b) in one.rollouts.iter().zip(&three.rollouts) {
             assert_eq!(a.actions, b.actions, "{how:?}");
-            assert!((a.log_prob - b.log_prob).abs() < 1e-4, "{how:?}: {} vs {}", a.log_prob, b.log_prob);
+            assert!(
+                (a.log_prob - b.log_prob).abs() < 1e-4,
+                "{how:?}: {} vs {}",
+                a.log_prob,
+                b.log_prob
+            );
         }
     }
 }
