@@ -339,8 +339,11 @@ impl Learner {
 /// `chunk_elements`.
 fn chunk_ranges(b: usize, per_instance: usize, chunk_elements: usize, threads: usize) -> Vec<std::ops::Range<usize>> {
     let by_memory = (chunk_elements / per_instance.max(1)).clamp(1, b.max(1));
-    // Sizes differ by at most one instance, so parallel chunks finish together.
-    crate::rollout::even_ranges(b, b.div_ceil(by_memory).max(threads))
+    // A multiple of the threads, with sizes that differ by at most one
+    // instance, so no thread idles in a wave: measured at pdp20 batch 256,
+    // five chunks on two threads trained 97.5 instances/s, twelve 127.7.
+    let threads = threads.max(1);
+    crate::rollout::even_ranges(b, b.div_ceil(by_memory).div_ceil(threads) * threads)
 }
 
 /// A policy's weights as bytes (burnpack format).
@@ -553,6 +556,10 @@ mod tests {
             let covered: Vec<usize> = r.iter().flat_map(|r| r.clone()).collect();
             assert_eq!(covered, (0..b).collect::<Vec<_>>(), "{b} {per} {limit} {threads}");
             assert!(r.len() >= threads.min(b), "{r:?}");
+            assert!(
+                r.len() % threads == 0 || r.len() == b,
+                "{r:?}: a multiple of {threads} threads"
+            );
             let biggest = r.iter().map(|r| r.len()).max().unwrap();
             assert!(biggest == 1 || biggest * per <= limit, "{r:?}");
             assert!(biggest - r.iter().map(|r| r.len()).min().unwrap() <= 1, "{r:?}");
