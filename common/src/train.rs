@@ -557,7 +557,7 @@ mod tests {
             assert_eq!(covered, (0..b).collect::<Vec<_>>(), "{b} {per} {limit} {threads}");
             assert!(r.len() >= threads.min(b), "{r:?}");
             assert!(
-                r.len() % threads == 0 || r.len() == b,
+                r.len().is_multiple_of(threads) || r.len() == b,
                 "{r:?}: a multiple of {threads} threads"
             );
             let biggest = r.iter().map(|r| r.len()).max().unwrap();
