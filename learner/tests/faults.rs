@@ -37,15 +37,15 @@ fn a_flooding_client_meets_backpressure_and_the_run_goes_on() {
     assert!(ok, "learner failed:\n{text}");
     push.abort();
     let a = accounting_holds(dir.path());
-    // 6 steps of 32 instances = 24 batches of 8, plus what the loop drained
-    // beyond its last step (up to one inbox, 4), the refilled inbox (4) and
-    // the one the push handler holds while it waits for room: far from the
-    // 400 sent. (The bound was 24 + 4 + 4 and held until a loaded CI run
-    // read 33, 9 of them dropped at shutdown, which is this accounting.)
+    // 6 steps of 32 instances = 24 batches of 8, plus the inbox (4) and the
+    // one the push handler holds while it waits for room: far from the 400
+    // sent. The loop reads only up to a step's worth from the inbox, so
+    // nothing piles up beyond it (when it drained the whole inbox, a loaded
+    // CI run read 33).
     let batches_read = a.received / 40;
     assert!(a.trained == 6 * 32 * 5, "{a:?}");
     assert!(
-        batches_read <= 24 + 4 + 4 + 1,
+        batches_read <= 24 + 4 + 1,
         "the learner read {batches_read} batches of the flood: {a:?}"
     );
 }

@@ -253,7 +253,10 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
             Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
         }
-        while let Ok(inb) = inbox.try_recv() {
+        // Only up to a step's worth: what stays in the (bounded) inbox holds
+        // the actors back instead of piling up in the assembler.
+        while intake.assembler.pending_instances() < cfg.batch_size {
+            let Ok(inb) = inbox.try_recv() else { break };
             intake.receive(&hub, inb, learner.step);
         }
         if let Some(batches) = intake.assembler.take(learner.step) {
