@@ -474,8 +474,7 @@ fn adam(cfg: &OptimConfig) -> AdamConfig {
 }
 
 fn scalar<const D: usize>(t: &Tensor<D>) -> f64 {
-    let v: Vec<f32> = t.clone().into_data().try_into_vec::<f32>().expect("f32");
-    v[0] as f64
+    crate::model::decoder::to_vec(t.clone())[0] as f64
 }
 
 /// Trains in one process, rollouts and learner steps in turn: the reference

@@ -206,6 +206,6 @@ impl Gate {
 }
 
 /// A tensor's values in row-major order.
-pub(super) fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_into_vec_as::<f32>().expect("float values")
 }
