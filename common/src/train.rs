@@ -333,12 +333,17 @@ impl Learner {
     }
 }
 
+/// At most this many instances per chunk of the teacher-forced pass, memory
+/// allowing: larger chunks fall out of the caches (pdp20, batch 256: chunks
+/// of 26 instances trained 129.6 instances/s, of 43 110.6, of 128 105.7).
+const MAX_CHUNK_INSTANCES: usize = 32;
+
 /// The instance ranges of a batch of `b` instances for the teacher-forced
 /// pass: at least `threads` of them (so every thread gets one), and each
 /// small enough that `per_instance` elements per instance stay under
-/// `chunk_elements`.
+/// `chunk_elements` and at most [`MAX_CHUNK_INSTANCES`] instances.
 fn chunk_ranges(b: usize, per_instance: usize, chunk_elements: usize, threads: usize) -> Vec<std::ops::Range<usize>> {
-    let by_memory = (chunk_elements / per_instance.max(1)).clamp(1, b.max(1));
+    let by_memory = (chunk_elements / per_instance.max(1)).clamp(1, MAX_CHUNK_INSTANCES.min(b.max(1)));
     // A multiple of the threads, with sizes that differ by at most one
     // instance, so no thread idles in a wave: measured at pdp20 batch 256,
     // five chunks on two threads trained 97.5 instances/s, twelve 127.7.
@@ -547,6 +552,8 @@ mod tests {
     fn chunk_ranges_cover_the_batch_within_the_memory_bound_and_feed_every_thread() {
         for (b, per, limit, threads) in [
             (64, 4200, 1_000_000, 2),
+            (256, 4200, 250_000, 2),
+            (512, 550, 1_000_000, 2),
             (64, 259_200, 1_000_000, 2),
             (5, 10, 1, 4),
             (1, 10, 1000, 8),
@@ -561,6 +568,7 @@ mod tests {
             );
             let biggest = r.iter().map(|r| r.len()).max().unwrap();
             assert!(biggest == 1 || biggest * per <= limit, "{r:?}");
+            assert!(biggest <= super::MAX_CHUNK_INSTANCES, "{r:?}");
             assert!(biggest - r.iter().map(|r| r.len()).min().unwrap() <= 1, "{r:?}");
         }
     }
