@@ -300,8 +300,12 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
                 waited_s: waited.as_secs_f64(),
             };
             waited_total += std::mem::take(&mut waited);
-            writeln!(metrics, "{}", serde_json::to_string(&record)?)?;
+            // The MCAP log first, flushed: a kill between the two writes then
+            // leaves metrics.jsonl (which resuming trims to the checkpoint) a
+            // step behind the log, never ahead of it.
             log.metrics(&record.to_wire())?;
+            log.end_step()?;
+            writeln!(metrics, "{}", serde_json::to_string(&record)?)?;
             // A failed checkpoint (disk full, directory gone) is retried at
             // later steps, at most every 10 s; training goes on meanwhile.
             let due = learner.step % cfg.checkpoint_every.max(1) == 0
