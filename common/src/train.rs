@@ -27,8 +27,9 @@ pub struct OptimConfig {
     /// The teacher-forced pass runs on chunks of instances whose
     /// queries x nodes (P x T x N per instance) stay under this many elements,
     /// gradients accumulated: it bounds the learner's memory (about 320 bytes
-    /// per element were measured with the default model). One chunk runs on
-    /// each of rayon's threads at a time, so up to that many are in memory.
+    /// per element were measured with the default model). Chunks also hold
+    /// at most 32 instances (larger ones were slower), and one runs on each of
+    /// rayon's threads at a time, so up to that many are in memory.
     pub chunk_elements: usize,
 }
 
