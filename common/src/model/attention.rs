@@ -64,6 +64,12 @@ pub fn scaled_dot_product(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, allowed: Opt
     let dk = q.dims()[3] as f64;
     let scores = q.matmul(k.swap_dims(2, 3)).div_scalar(dk.sqrt());
     let weights = match allowed {
+        #[cfg(feature = "flex")]
+        None if super::fused::available(&scores.device()) => {
+            // All keys allowed: the fused kernel's backward beats burn's composed softmax.
+            let all = Tensor::ones([1, 1, 1, scores.dims()[3]], &scores.device());
+            super::fused::masked_softmax(scores, all)
+        }
         None => softmax(scores, 3),
         Some(allowed) => masked_softmax(scores, allowed, 3),
     };
@@ -78,29 +84,64 @@ pub fn scaled_dot_product(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, allowed: Opt
 /// and libm's underflow path (setting errno) made that exp several times
 /// slower; here masked entries enter `exp` as 0 and are zeroed afterwards.
 pub fn masked_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
-    let (e, sum) = masked_exp(x, allowed, dim);
-    e / sum
+    #[cfg(feature = "flex")]
+    if dim == D - 1 && super::fused::available(&x.device()) {
+        return super::fused::masked_softmax(x, allowed);
+    }
+    composed::masked_softmax(x, allowed, dim)
 }
 
 /// Log-softmax over the allowed entries; masked entries get [`MASKED`].
 pub fn masked_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
-    let max = masked_max(x.clone(), allowed.clone(), dim);
-    let shifted = (x - max) * allowed.clone();
-    let sum = (shifted.clone().exp() * allowed.clone()).sum_dim(dim);
-    let forbidden = allowed.clone().neg().add_scalar(1.0);
-    (shifted - sum.log()) * allowed + forbidden.mul_scalar(MASKED)
+    #[cfg(feature = "flex")]
+    if dim == D - 1 && super::fused::available(&x.device()) {
+        return super::fused::masked_log_softmax(x, allowed, 0.0);
+    }
+    composed::masked_log_softmax(x, allowed, dim)
 }
 
-/// exp(x - max) over the allowed entries (0 elsewhere) and its sum over `dim`.
-fn masked_exp<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> (Tensor<D>, Tensor<D>) {
-    let max = masked_max(x.clone(), allowed.clone(), dim);
-    let e = ((x - max) * allowed.clone()).exp() * allowed;
-    let sum = e.clone().sum_dim(dim);
-    (e, sum)
+/// [`masked_log_softmax`] of `clip * tanh(x)` over the last dimension: the
+/// pointer decoders' clipped logits.
+pub fn clipped_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, clip: f64) -> Tensor<D> {
+    #[cfg(feature = "flex")]
+    if super::fused::available(&x.device()) {
+        return super::fused::masked_log_softmax(x, allowed, clip as f32);
+    }
+    composed::masked_log_softmax(x.tanh().mul_scalar(clip), allowed, D - 1)
 }
 
-/// The maximum over the allowed entries (detached: it only stabilises).
-fn masked_max<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
-    let penalty = allowed.neg().add_scalar(1.0).mul_scalar(MASKED);
-    (x.detach() + penalty).max_dim(dim)
+/// The same operations written with burn's primitives: what backends without
+/// the fused kernels (ndarray, wgpu) run, and what tests hold the kernels to.
+pub mod composed {
+    use super::MASKED;
+    use burn::tensor::Tensor;
+
+    /// Softmax over the allowed entries of `dim`; 0 elsewhere.
+    pub fn masked_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
+        let (e, sum) = masked_exp(x, allowed, dim);
+        e / sum
+    }
+
+    /// Log-softmax over the allowed entries of `dim`; [`MASKED`] elsewhere.
+    pub fn masked_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
+        let max = masked_max(x.clone(), allowed.clone(), dim);
+        let shifted = (x - max) * allowed.clone();
+        let sum = (shifted.clone().exp() * allowed.clone()).sum_dim(dim);
+        let forbidden = allowed.clone().neg().add_scalar(1.0);
+        (shifted - sum.log()) * allowed + forbidden.mul_scalar(MASKED)
+    }
+
+    /// exp(x - max) over the allowed entries (0 elsewhere) and its sum over `dim`.
+    fn masked_exp<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> (Tensor<D>, Tensor<D>) {
+        let max = masked_max(x.clone(), allowed.clone(), dim);
+        let e = ((x - max) * allowed.clone()).exp() * allowed;
+        let sum = e.clone().sum_dim(dim);
+        (e, sum)
+    }
+
+    /// The maximum over the allowed entries (detached: it only stabilises).
+    fn masked_max<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
+        let penalty = allowed.neg().add_scalar(1.0).mul_scalar(MASKED);
+        (x.detach() + penalty).max_dim(dim)
+    }
 }

@@ -1,7 +1,7 @@
 //! The Dynamic Dual-Decoder (paper Section 4.3): two pointer decoders and the
 //! gate that mixes them.
 
-use super::attention::{masked_log_softmax, masked_softmax, merge_heads, split_heads};
+use super::attention::{clipped_log_softmax, masked_softmax, merge_heads, split_heads};
 use super::inference::PointerArrays;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -123,8 +123,7 @@ impl PointerDecoder {
         let weights = masked_softmax(scores, feasible.clone().reshape([b, 1, q, n]), 3);
         let glimpse = merge_heads(weights.matmul(cache.v.clone()));
         let u = glimpse.matmul(cache.keys_t.clone()) + cache.key_bias.clone();
-        let clipped = u.tanh().mul_scalar(self.logit_clip);
-        masked_log_softmax(clipped, feasible, 2)
+        clipped_log_softmax(u, feasible, self.logit_clip)
     }
 
     /// The cache as plain per-instance arrays for the inference decoder (see [`super::inference`]).

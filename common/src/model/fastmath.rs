@@ -62,6 +62,62 @@ pub fn log_sum_exp(x: &[f32], buf: &mut Vec<f32>) -> f32 {
     max + sum.ln()
 }
 
+/// The sum, with eight accumulators: the compiler keeps them in one vector
+/// register (a single running sum would not vectorise, as float addition is
+/// not associative).
+#[inline(always)]
+pub fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let chunks = x.chunks_exact(8);
+    let mut tail = 0.0;
+    for &v in chunks.remainder() {
+        tail += v;
+    }
+    for c in chunks {
+        for l in 0..8 {
+            acc[l] += c[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// Dot product with eight independent accumulators (see [`sum`]).
+#[inline(always)]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    for (x, y) in ca.zip(cb) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// The maximum of x over the entries where `mask` > 0 (-inf if there is
+/// none), eight lanes at a time with selects rather than branches.
+#[inline(always)]
+pub fn masked_max(x: &[f32], mask: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; 8];
+    let (cx, cm) = (x.chunks_exact(8), mask.chunks_exact(8));
+    let mut tail = f32::NEG_INFINITY;
+    for (&v, &m) in cx.remainder().iter().zip(cm.remainder()) {
+        let v = if m > 0.0 { v } else { f32::NEG_INFINITY };
+        tail = if v > tail { v } else { tail };
+    }
+    for (v, m) in cx.zip(cm) {
+        for l in 0..8 {
+            let v = if m[l] > 0.0 { v[l] } else { f32::NEG_INFINITY };
+            acc[l] = if v > acc[l] { v } else { acc[l] };
+        }
+    }
+    acc.iter().fold(tail, |a, &b| if b > a { b } else { a })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -102,5 +158,28 @@ mod tests {
         let x = [1000.0f32, 999.0, 0.0];
         let want = 1000.0 + (1.0 + (-1.0f64).exp() + (-1000.0f64).exp()).ln();
         assert!((log_sum_exp(&x, &mut Vec::new()) as f64 - want).abs() < 1e-4);
+    }
+
+    #[test]
+    fn dot_handles_tails() {
+        let a: Vec<f32> = (0..21).map(|i| i as f32).collect();
+        let b: Vec<f32> = (0..21).map(|i| (i % 4) as f32).collect();
+        let want: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+        assert_eq!(dot(&a, &b), want);
+    }
+
+    #[test]
+    fn sum_and_masked_max_handle_tails_and_masks() {
+        let x: Vec<f32> = (0..21).map(|i| ((i * 7) % 11) as f32 - 5.0).collect();
+        let mask: Vec<f32> = (0..21).map(|i| (i % 3 != 0) as u8 as f32).collect();
+        assert_eq!(sum(&x), x.iter().sum::<f32>());
+        let want = x
+            .iter()
+            .zip(&mask)
+            .filter(|(_, m)| **m > 0.0)
+            .map(|(v, _)| *v)
+            .fold(f32::NEG_INFINITY, f32::max);
+        assert_eq!(masked_max(&x, &mask), want);
+        assert_eq!(masked_max(&x, &[0.0; 21]), f32::NEG_INFINITY);
     }
 }

@@ -30,7 +30,7 @@
 //! every variant, mixture and start.
 
 use super::config::Mixture;
-use super::fastmath::{exp_in_place, log_sum_exp, scaled_tanh_in_place};
+use super::fastmath::{dot, exp_in_place, log_sum_exp, scaled_tanh_in_place, sum};
 use crate::instance::role_of;
 
 /// One pointer decoder's per-instance inputs for a batch, flattened row-major.
@@ -148,18 +148,18 @@ impl<'a> PointerTables<'a> {
             for (w, &j) in w.iter_mut().zip(feasible) {
                 *w = ra[j] * rb[j];
             }
-            let mut sum = sum_of(w);
+            let mut total = sum(w);
             // Both factors are <= 1; their product underflows only when the
             // feasible nodes are far below both rows' maxima: then the exact
             // scores of this head, shifted by their own maximum.
-            if sum <= 1e-30 {
+            if total <= 1e-30 {
                 let query = self.query(a, b_row);
                 p.scores(self.b, &query, h, feasible.iter().copied(), w);
                 shift_exp(w);
-                sum = sum_of(w);
+                total = sum(w);
             }
             let v = &p.v[(self.b * heads + h) * n * dk..(self.b * heads + h + 1) * n * dk];
-            weighted_rows(w, 1.0 / sum, feasible, v, &mut s.glimpse[h * dk..(h + 1) * dk]);
+            weighted_rows(w, 1.0 / total, feasible, v, &mut s.glimpse[h * dk..(h + 1) * dk]);
         }
         // Plain loops rather than iterator adaptors here and below: `extend`
         // with `map` compiles to a fold that is not inlined into the
@@ -300,23 +300,6 @@ fn max_of(x: &[f32]) -> f32 {
     max
 }
 
-/// The sum, with eight accumulators (see [`dot`]).
-#[inline(always)]
-fn sum_of(x: &[f32]) -> f32 {
-    let mut acc = [0f32; 8];
-    let chunks = x.chunks_exact(8);
-    let mut tail = 0.0;
-    for &v in chunks.remainder() {
-        tail += v;
-    }
-    for c in chunks {
-        for l in 0..8 {
-            acc[l] += c[l];
-        }
-    }
-    acc.iter().sum::<f32>() + tail
-}
-
 /// log(1 + e^x), stably.
 fn softplus(x: f32) -> f32 {
     x.max(0.0) + (-x.abs()).exp().ln_1p()
@@ -324,24 +307,6 @@ fn softplus(x: f32) -> f32 {
 
 fn log_add_exp(a: f32, b: f32) -> f32 {
     a.max(b) + softplus(-(a - b).abs())
-}
-
-/// Dot product with eight independent accumulators, which the compiler keeps
-/// in one vector register (a single running sum would not vectorise).
-#[inline(always)]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let mut tail = 0.0;
-    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
-        tail += x * y;
-    }
-    for (x, y) in ca.zip(cb) {
-        for l in 0..8 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    acc.iter().sum::<f32>() + tail
 }
 
 /// out = scale * sum_i w_i rows[i] for the rows `rows` of `v` ([N, out.len()]).
@@ -459,13 +424,5 @@ mod tests {
                 }
             }
         }
-    }
-
-    #[test]
-    fn dot_handles_tails() {
-        let a: Vec<f32> = (0..21).map(|i| i as f32).collect();
-        let b: Vec<f32> = (0..21).map(|i| (i % 4) as f32).collect();
-        let want: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
-        assert_eq!(dot(&a, &b), want);
     }
 }

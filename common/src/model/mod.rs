@@ -13,6 +13,8 @@ pub mod decoder;
 pub mod encoder;
 pub mod fastmath;
 pub mod features;
+#[cfg(feature = "flex")]
+pub mod fused;
 pub mod inference;
 
 pub use config::{InputFeatures, Mixture, Norm, PolicyConfig, PomoStart, Variant};

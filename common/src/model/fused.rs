@@ -1,0 +1,335 @@
+//! Masked softmax and masked (clipped) log-softmax as single operations with
+//! hand-written backward passes, on burn's CPU backend `flex`.
+//!
+//! Why: written with burn's primitives, a masked softmax over the allowed
+//! entries is about eight element-wise passes forward and as many again
+//! backward, each a new tensor; in the learner's teacher-forced pass these
+//! run over [B, heads, queries, nodes] (every decoding step of every rollout
+//! at once), and with libm's scalar `expf`/`tanhf` they took about half of a
+//! pdp80 training step. Here each is one sweep over the rows forward and one
+//! backward, with the vectorised `exp`/`tanh` of [`super::fastmath`].
+//!
+//! The maths (rows of the last dimension, `a` the row's allowed mask):
+//! * softmax: `y_j = a_j e^{x_j} / sum_k a_k e^{x_k}`; backward
+//!   `dx_j = y_j (dy_j - sum_k dy_k y_k)` (zero where masked, as y is).
+//! * log-softmax, optionally of `z = C tanh(x)`: `l_j = z_j - log sum_k a_k e^{z_k}`
+//!   where allowed, [`MASKED`] elsewhere (a constant: no gradient); backward
+//!   `dz_j = a_j (dl_j - p_j sum_k a_k dl_k)` with `p_j = e^{l_j}`, then
+//!   `dx_j = dz_j C (1 - tanh^2 x_j)` when clipped.
+//!
+//! Other backends (ndarray, wgpu) take the composed versions in
+//! [`super::attention`]; `tests/model.rs` checks both give the same values
+//! and gradients.
+
+use super::attention::MASKED;
+use super::fastmath::{dot, exp_in_place, masked_max, scaled_tanh_in_place, sum};
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Backend, Dispatch, DispatchDevice, Flex, backend_extension};
+use burn::tensor::{Device, Tensor};
+
+/// The fused row operations. `allowed` is 1.0 / 0.0 with the rank of `x`,
+/// each dimension equal to x's or 1 (broadcast), the last equal.
+#[backend_extension(Flex, Autodiff)]
+pub trait FusedOps: Backend {
+    /// Softmax over the allowed entries of each row; 0 elsewhere.
+    fn masked_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// The gradient of [`FusedOps::masked_softmax`] with respect to x, from its output y.
+    fn masked_softmax_backward(y: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self>;
+    /// Log-softmax over the allowed entries of each row of `C tanh(x)`
+    /// (`clip` = C), or of x itself when `clip` is 0; [`MASKED`] elsewhere.
+    fn masked_log_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>, clip: f32) -> FloatTensor<Self>;
+    /// The gradient of [`FusedOps::masked_log_softmax`] with respect to x, from its input and output.
+    fn masked_log_softmax_backward(
+        log_probs: FloatTensor<Self>,
+        x: FloatTensor<Self>,
+        allowed: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        clip: f32,
+    ) -> FloatTensor<Self>;
+}
+
+/// Whether `device` runs the fused operations (flex, with or without autodiff).
+pub fn available(device: &Device) -> bool {
+    matches!(device.clone().inner().as_dispatch(), DispatchDevice::Flex(_))
+}
+
+/// [`FusedOps::masked_softmax`] on tensors (flex devices only: see [`available`]).
+pub fn masked_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>) -> Tensor<D> {
+    Tensor::from_dispatch(<Dispatch as FusedOps>::masked_softmax(
+        x.into_dispatch(),
+        allowed.into_dispatch(),
+    ))
+}
+
+/// [`FusedOps::masked_log_softmax`] on tensors (flex devices only: see [`available`]).
+pub fn masked_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, clip: f32) -> Tensor<D> {
+    Tensor::from_dispatch(<Dispatch as FusedOps>::masked_log_softmax(
+        x.into_dispatch(),
+        allowed.into_dispatch(),
+        clip,
+    ))
+}
+
+/// A float tensor's values, contiguous (copied only when they are not), and its dimensions.
+fn values(t: &FloatTensor<Flex>) -> (Vec<usize>, std::borrow::Cow<'_, [f32]>) {
+    let dims = t.layout().shape().to_vec();
+    match t.as_slice::<f32>() {
+        Some(s) => (dims, std::borrow::Cow::Borrowed(s)),
+        None => (
+            dims,
+            std::borrow::Cow::Owned(t.to_contiguous().as_slice::<f32>().expect("f32").to_vec()),
+        ),
+    }
+}
+
+/// The tensor with contiguous storage of exactly its elements, to be
+/// overwritten in place: copied when it is a view, shared or strided (burn's
+/// `storage_mut` copies on write), reused when it is already its own buffer.
+fn owned(t: FloatTensor<Flex>) -> (Vec<usize>, FloatTensor<Flex>) {
+    let dims = t.layout().shape().to_vec();
+    let contiguous = t.to_contiguous();
+    drop(t);
+    (dims, contiguous)
+}
+
+/// For each row (all but the last dimension) of a tensor of `dims`, the row
+/// of the broadcast `allowed` of `allowed_dims` that applies to it.
+fn allowed_rows(dims: &[usize], allowed_dims: &[usize]) -> Vec<usize> {
+    assert_eq!(dims.len(), allowed_dims.len(), "allowed has the rank of x");
+    let lead = dims.len() - 1;
+    assert_eq!(dims[lead], allowed_dims[lead], "allowed has x's last dimension");
+    for k in 0..lead {
+        assert!(
+            allowed_dims[k] == dims[k] || allowed_dims[k] == 1,
+            "allowed {allowed_dims:?} does not broadcast to {dims:?}"
+        );
+    }
+    let rows: usize = dims[..lead].iter().product();
+    (0..rows)
+        .map(|r| {
+            let (mut rest, mut row, mut stride) = (r, 0, 1);
+            for k in (0..lead).rev() {
+                let i = rest % dims[k];
+                rest /= dims[k];
+                if allowed_dims[k] != 1 {
+                    row += i * stride;
+                }
+                stride *= allowed_dims[k];
+            }
+            row
+        })
+        .collect()
+}
+
+/// The row kernels on plain slices, one row of `n` at a time, each compiled
+/// for the baseline CPU and for AVX2 with FMA (picked at run time).
+pub mod kernels {
+    use super::*;
+
+    /// x <- masked softmax of x; `rows[r]` is row r's row of `allowed`.
+    #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+    pub fn softmax(x: &mut [f32], allowed: &[f32], rows: &[usize], n: usize) {
+        for (r, y) in x.chunks_exact_mut(n).enumerate() {
+            let a = &allowed[rows[r] * n..][..n];
+            let max = finite_or_zero(masked_max(y, a));
+            // Masked entries enter exp as -100 (e^-100 is 0 here, without libm's slow underflow path).
+            for (y, &a) in y.iter_mut().zip(a) {
+                *y = if a > 0.0 { *y - max } else { -100.0 };
+            }
+            exp_in_place(y);
+            for (y, &a) in y.iter_mut().zip(a) {
+                *y *= a;
+            }
+            let total = sum(y);
+            let inv = if total > 0.0 { 1.0 / total } else { 0.0 };
+            y.iter_mut().for_each(|v| *v *= inv);
+        }
+    }
+
+    /// dy <- dx = y (dy - sum dy y), row-wise.
+    #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+    pub fn softmax_backward(y: &[f32], dy: &mut [f32], n: usize) {
+        for (y, g) in y.chunks_exact(n).zip(dy.chunks_exact_mut(n)) {
+            let d = dot(y, g);
+            for (g, &y) in g.iter_mut().zip(y) {
+                *g = y * (*g - d);
+            }
+        }
+    }
+
+    /// x <- masked log-softmax of C tanh(x) (of x when `clip` is 0).
+    #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+    pub fn log_softmax(x: &mut [f32], allowed: &[f32], rows: &[usize], n: usize, clip: f32) {
+        let mut e = vec![0f32; n];
+        for (r, row) in x.chunks_exact_mut(n).enumerate() {
+            let a = &allowed[rows[r] * n..][..n];
+            if clip > 0.0 {
+                scaled_tanh_in_place(row, clip);
+            }
+            let max = finite_or_zero(masked_max(row, a));
+            for ((e, &v), &a) in e.iter_mut().zip(row.iter()).zip(a) {
+                *e = if a > 0.0 { v - max } else { -100.0 };
+            }
+            exp_in_place(&mut e);
+            let lse = max + dot(&e, a).ln();
+            for (v, &a) in row.iter_mut().zip(a) {
+                *v = if a > 0.0 { *v - lse } else { MASKED };
+            }
+        }
+    }
+
+    /// dl <- dx of [`log_softmax`], from its output `l` and its input `x`.
+    #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+    pub fn log_softmax_backward(
+        l: &[f32],
+        x: &[f32],
+        allowed: &[f32],
+        rows: &[usize],
+        n: usize,
+        clip: f32,
+        dl: &mut [f32],
+    ) {
+        let mut p = vec![0f32; n];
+        let mut t = vec![0f32; n];
+        for (r, dx) in dl.chunks_exact_mut(n).enumerate() {
+            let a = &allowed[rows[r] * n..][..n];
+            let l = &l[r * n..][..n];
+            for ((p, &l), &a) in p.iter_mut().zip(l).zip(a) {
+                *p = if a > 0.0 { l } else { -100.0 };
+            }
+            exp_in_place(&mut p);
+            let total = dot(dx, a);
+            for ((dx, &p), &a) in dx.iter_mut().zip(&p).zip(a) {
+                *dx = a * (*dx - p * total);
+            }
+            if clip > 0.0 {
+                // d(C tanh x)/dx = C (1 - tanh^2 x).
+                t.copy_from_slice(&x[r * n..][..n]);
+                scaled_tanh_in_place(&mut t, 1.0);
+                for (dx, &t) in dx.iter_mut().zip(&t) {
+                    *dx *= clip * (1.0 - t * t);
+                }
+            }
+        }
+    }
+
+    /// A row with nothing allowed has max -inf: shift by 0 instead (its output is all masked anyway).
+    #[inline(always)]
+    fn finite_or_zero(max: f32) -> f32 {
+        if max.is_finite() { max } else { 0.0 }
+    }
+}
+
+impl FusedOps for Flex {
+    fn masked_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>) -> FloatTensor<Self> {
+        let ((dims, mut y), (adims, a)) = (owned(x), values(&allowed));
+        let rows = allowed_rows(&dims, &adims);
+        kernels::softmax(y.storage_mut::<f32>(), &a, &rows, dims[dims.len() - 1]);
+        y
+    }
+
+    fn masked_softmax_backward(y: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
+        let ((dims, y), (gdims, mut g)) = (values(&y), owned(grad));
+        assert_eq!(dims, gdims, "gradient of the softmax's shape");
+        kernels::softmax_backward(&y, g.storage_mut::<f32>(), dims[dims.len() - 1]);
+        g
+    }
+
+    fn masked_log_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>, clip: f32) -> FloatTensor<Self> {
+        let ((dims, mut l), (adims, a)) = (owned(x), values(&allowed));
+        let rows = allowed_rows(&dims, &adims);
+        kernels::log_softmax(l.storage_mut::<f32>(), &a, &rows, dims[dims.len() - 1], clip);
+        l
+    }
+
+    fn masked_log_softmax_backward(
+        log_probs: FloatTensor<Self>,
+        x: FloatTensor<Self>,
+        allowed: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        clip: f32,
+    ) -> FloatTensor<Self> {
+        let ((dims, l), (_, x), (adims, a), (_, mut g)) =
+            (values(&log_probs), values(&x), values(&allowed), owned(grad));
+        let rows = allowed_rows(&dims, &adims);
+        kernels::log_softmax_backward(&l, &x, &a, &rows, dims[dims.len() - 1], clip, g.storage_mut::<f32>());
+        g
+    }
+}
+
+/// Autodiff: x is the only input with a gradient (`allowed` is a constant).
+impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
+    fn masked_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct SoftmaxBackward;
+
+        impl<B: Backend + FusedOps> Backward<B, 1> for SoftmaxBackward {
+            /// The output y.
+            type State = FloatTensor<B>;
+
+            fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let [parent] = ops.parents;
+                let grad = grads.consume::<B>(&ops.node);
+                if let Some(parent) = parent {
+                    grads.register::<B>(parent.id, B::masked_softmax_backward(ops.state, grad));
+                }
+            }
+        }
+
+        let allowed = allowed.into_primitive();
+        match SoftmaxBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let y = B::masked_softmax(x.into_primitive(), allowed);
+                prep.finish(y.clone(), y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::masked_softmax(x.into_primitive(), allowed)),
+        }
+    }
+
+    fn masked_softmax_backward(_: FloatTensor<Self>, _: FloatTensor<Self>) -> FloatTensor<Self> {
+        unimplemented!("second derivatives of the fused softmax are not needed")
+    }
+
+    fn masked_log_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>, clip: f32) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct LogSoftmaxBackward;
+
+        impl<B: Backend + FusedOps> Backward<B, 1> for LogSoftmaxBackward {
+            /// The output, the input x, allowed and the clip.
+            type State = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>, f32);
+
+            fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let [parent] = ops.parents;
+                let grad = grads.consume::<B>(&ops.node);
+                let (out, x, allowed, clip) = ops.state;
+                if let Some(parent) = parent {
+                    grads.register::<B>(parent.id, B::masked_log_softmax_backward(out, x, allowed, grad, clip));
+                }
+            }
+        }
+
+        let allowed = allowed.into_primitive();
+        match LogSoftmaxBackward.prepare::<C>([x.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let x = x.into_primitive();
+                let out = B::masked_log_softmax(x.clone(), allowed.clone(), clip);
+                prep.finish((out.clone(), x, allowed, clip), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::masked_log_softmax(x.into_primitive(), allowed, clip)),
+        }
+    }
+
+    fn masked_log_softmax_backward(
+        _: FloatTensor<Self>,
+        _: FloatTensor<Self>,
+        _: FloatTensor<Self>,
+        _: FloatTensor<Self>,
+        _: f32,
+    ) -> FloatTensor<Self> {
+        unimplemented!("second derivatives of the fused log-softmax are not needed")
+    }
+}
