@@ -36,6 +36,26 @@ fn stream(seed: u64, id: WorkerId, version: u64, k: u64, purpose: u64) -> Pcg64 
     ])
 }
 
+/// The instances of batch `k` of worker `id` under weights `version`.
+pub fn batch_instances(
+    class: ProblemClass,
+    instances: usize,
+    seed: u64,
+    id: WorkerId,
+    version: u64,
+    k: u64,
+) -> Vec<crate::Instance> {
+    let name = format!("{class}-a{}w{}v{version}k{k}", id.actor, id.worker);
+    Generator::with_rng(class, stream(seed, id, version, k, 1), name)
+        .take(instances)
+        .collect()
+}
+
+/// The random stream the rollouts of that batch sample from.
+pub fn batch_rollout_rng(seed: u64, id: WorkerId, version: u64, k: u64) -> Pcg64 {
+    stream(seed, id, version, k, 2)
+}
+
 /// Generates batch `k` of worker `id` under weights `version`: `instances`
 /// fresh instances of `class` and `n` sampled POMO rollouts of each (one per
 /// pickup start), labelled with the version. Returns the batch and the mean
@@ -49,17 +69,14 @@ pub fn generate_batch(
     id: WorkerId,
     k: u64,
 ) -> (ActorBatch, Option<f64>) {
-    let name = format!("{class}-a{}w{}v{version}k{k}", id.actor, id.worker);
-    let insts: Vec<_> = Generator::with_rng(class, stream(seed, id, version, k, 1), name)
-        .take(instances)
-        .collect();
+    let insts = batch_instances(class, instances, seed, id, version, k);
     let refs: Vec<_> = insts.iter().collect();
     let batch = rollout(
         policy,
         &refs,
         &vec![0; refs.len()],
         Decode::Sample(class.n_pairs),
-        &mut stream(seed, id, version, k, 2),
+        &mut batch_rollout_rng(seed, id, version, k),
     );
     let out = ActorBatch {
         actor_id: id.actor,

@@ -67,6 +67,26 @@ pub struct RolloutBatch {
 }
 
 impl RolloutBatch {
+    /// Batches of consecutive slices of instances (one decoding), as one.
+    pub fn concat(parts: Vec<RolloutBatch>) -> RolloutBatch {
+        let per_instance = parts.first().map_or(1, |b| b.per_instance);
+        // Every rollout has the same number of decided steps, so the mean
+        // p_stay over all steps weighs each part by its rollouts.
+        let stay: Option<Vec<(f64, usize)>> = parts
+            .iter()
+            .map(|b| b.mean_p_stay.map(|m| (m * b.rollouts.len() as f64, b.rollouts.len())))
+            .collect();
+        let mean_p_stay = stay.map(|s| {
+            let (sum, count) = s.iter().fold((0.0, 0), |(a, c), &(x, k)| (a + x, c + k));
+            sum / count.max(1) as f64
+        });
+        RolloutBatch {
+            per_instance,
+            rollouts: parts.into_iter().flat_map(|b| b.rollouts).collect(),
+            mean_p_stay,
+        }
+    }
+
     /// The shortest rollout of each group of `group` consecutive rollouts:
     /// per instance with `per_instance`, per original instance of an x8
     /// augmented batch with `8 * per_instance`.
@@ -176,6 +196,26 @@ pub fn decode(
     decode: Decode,
     rng: &mut Pcg64,
 ) -> RolloutBatch {
+    let seeds = instance_seeds(instances.len(), decode, rng);
+    decode_seeded(policy, parts, instances, decode, &seeds)
+}
+
+/// The random streams [`decode`] gives `b` instances: one seed each, drawn
+/// from `rng` in instance order, when `decode` samples.
+pub fn instance_seeds(b: usize, decode: Decode, rng: &mut Pcg64) -> Vec<Option<u64>> {
+    (0..b)
+        .map(|_| matches!(decode, Decode::Sample(_)).then(|| rng.next_u64()))
+        .collect()
+}
+
+/// [`decode`] with each instance's stream given (see [`instance_seeds`]).
+pub fn decode_seeded(
+    policy: &Policy,
+    parts: &[BatchArrays],
+    instances: &[&Instance],
+    decode: Decode,
+    seeds: &[Option<u64>],
+) -> RolloutBatch {
     use rayon::prelude::*;
     let start = policy.config().pomo_start;
     let p = rollouts_per_instance(instances[0].n_pairs(), decode);
@@ -186,12 +226,9 @@ pub fn decode(
         .flat_map(|(k, a)| (0..a.batch()).map(move |b| (k, b)))
         .collect();
     assert_eq!(located.len(), instances.len(), "one instance per encoded row");
-    let seeds: Vec<Option<u64>> = located
-        .iter()
-        .map(|_| matches!(decode, Decode::Sample(_)).then(|| rng.next_u64()))
-        .collect();
+    assert_eq!(seeds.len(), instances.len(), "one stream per instance");
     let per_instance: Vec<(Vec<Rollout>, f64, usize)> = seeds
-        .into_par_iter()
+        .par_iter()
         .zip(located)
         .enumerate()
         .map(|(i, (seed, (k, b)))| {

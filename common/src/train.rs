@@ -2,7 +2,7 @@
 //! log-probabilities, with Adam, and checkpoints that resume exactly.
 
 use crate::instance::Instance;
-use crate::model::{Policy, PolicyConfig, PomoStart, Queries};
+use crate::model::{Encoded, Policy, PolicyConfig, PomoStart, Queries};
 use crate::rollout::{RouteState, decided_steps};
 use burn::module::Module;
 use burn::optim::{
@@ -13,6 +13,9 @@ use burn::tensor::{Bytes, Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use thiserror::Error;
+
+mod local;
+pub use local::train_single_process;
 
 /// Optimisation settings of the learner.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -155,12 +158,14 @@ impl Learner {
 
     /// Teacher-forced log pi of each trajectory, [B, P] (autodiff graph attached).
     pub fn trajectory_log_probs(&self, traj: &Trajectories) -> Tensor<2> {
-        self.log_probs_of(&self.model, traj)
+        let enc = self.model.encode(&traj.instances, &vec![0; traj.instances.len()]);
+        self.log_probs_of(&self.model, &enc, traj)
     }
 
-    /// [`Learner::trajectory_log_probs`] under `model`: the learner's policy
-    /// or a fork of it (the same weights on leaves of their own).
-    fn log_probs_of(&self, model: &Policy, traj: &Trajectories) -> Tensor<2> {
+    /// [`Learner::trajectory_log_probs`] under `model` (the learner's policy
+    /// or a fork of it: the same weights on leaves of their own), from the
+    /// trajectories' instances encoded by it, `enc`.
+    fn log_probs_of(&self, model: &Policy, enc: &Encoded, traj: &Trajectories) -> Tensor<2> {
         let n = traj.instances[0].n_pairs();
         let (b, p) = (traj.instances.len(), traj.per_instance);
         let forced = model.config().pomo_start == PomoStart::Pickups;
@@ -170,8 +175,7 @@ impl Learner {
             // One pair with a forced start: nothing was decided, log pi = 0.
             return Tensor::zeros([b, p], &self.device);
         }
-        let enc = model.encode(&traj.instances, &vec![0; b]);
-        let out = model.log_probs(&enc, &queries);
+        let out = model.log_probs(enc, &queries);
         let idx: Vec<i64> = chosen.iter().map(|&c| c as i64).collect();
         let idx = Tensor::<3, Int>::from_data(TensorData::new(idx, [b, p * t, 1]), &self.device);
         out.log_probs
@@ -186,13 +190,15 @@ impl Learner {
     /// w = min(1, pi/mu), detached, for trajectories from older weights;
     /// loss = -mean(w * advantage * log pi). Returns (loss, w).
     pub fn loss(&self, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
-        self.loss_of(&self.model, traj)
+        let enc = self.model.encode(&traj.instances, &vec![0; traj.instances.len()]);
+        self.loss_of(&self.model, &enc, traj)
     }
 
-    /// [`Learner::loss`] under `model` (see [`Learner::log_probs_of`]).
-    fn loss_of(&self, model: &Policy, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
+    /// [`Learner::loss`] under `model` from its encoding `enc` of the instances
+    /// (see [`Learner::log_probs_of`]).
+    fn loss_of(&self, model: &Policy, enc: &Encoded, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
         let (b, p) = (traj.instances.len(), traj.per_instance);
-        let log_pi = self.log_probs_of(model, traj);
+        let log_pi = self.log_probs_of(model, enc, traj);
         let tensor = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, p]), &self.device);
         let cost = tensor(traj.costs.iter().map(|&c| c as f32).collect());
         let reward = cost.neg();
@@ -212,44 +218,63 @@ impl Learner {
     /// batch, so the chunks' sum is the batch's loss), with the loss and the
     /// sum of importance weights.
     pub fn gradients(&self, traj: &Trajectories) -> BatchGradients {
-        let (b, p) = (traj.instances.len(), traj.per_instance);
         let n = traj.instances[0].n_pairs();
-        let per_instance = p * (2 * n) * (2 * n + 1);
+        let (g, _) = self.chunked_gradients(traj.instances.len(), traj.per_instance, n, |model, range| {
+            let part = traj.slice(range);
+            let enc = model.encode(&part.instances, &vec![0; part.instances.len()]);
+            (self.loss_of(model, &enc, &part), ())
+        });
+        g
+    }
+
+    /// Gradients over a batch of `b` instances (`p` rollouts of `n_pairs`
+    /// pairs each) from `chunk_loss(model, instances)`: a chunk's mean loss
+    /// and importance weights under `model`, plus anything else the chunk
+    /// produced (returned in chunk order).
+    fn chunked_gradients<T: Send>(
+        &self,
+        b: usize,
+        p: usize,
+        n_pairs: usize,
+        chunk_loss: impl Fn(&Policy, std::ops::Range<usize>) -> ((Tensor<1>, Tensor<2>), T) + Sync,
+    ) -> (BatchGradients, Vec<T>) {
+        let per_instance = p * (2 * n_pairs) * (2 * n_pairs + 1);
         let threads = rayon::current_num_threads().max(1);
         let chunks = chunk_ranges(b, per_instance, self.config.chunk_elements, threads);
         let mut accumulator = GradientsAccumulator::<Policy>::new();
-        let (mut loss, mut weight_sum) = (0.0, 0.0);
+        let (mut loss, mut weight_sum, mut extras) = (0.0, 0.0, Vec::with_capacity(chunks.len()));
         // burn's CPU kernels at these sizes run on one thread, so the chunks
         // (independent forward and backward passes) run side by side, one per
         // thread; their gradients are summed in chunk order, so the result
         // does not depend on which thread finished first.
         for wave in chunks.chunks(threads) {
             use rayon::prelude::*;
-            let parts: Vec<(f64, f64, GradientsParams)> = wave
+            let parts: Vec<(f64, f64, GradientsParams, T)> = wave
                 .par_iter()
                 .map(|range| {
                     // Fresh leaves with the same parameter ids: chunks sharing
                     // one leaf would share one autodiff graph and its lock.
                     let model = self.model.clone().fork(&self.device);
-                    let part = traj.slice(range.clone());
-                    let share = part.instances.len() as f64 / b as f64;
-                    let (loss, weight) = self.loss_of(&model, &part);
+                    let share = range.len() as f64 / b as f64;
+                    let ((loss, weight), extra) = chunk_loss(&model, range.clone());
                     let loss = loss.mul_scalar(share);
                     let (l, w) = (scalar(&loss), scalar(&weight.sum()));
-                    (l, w, GradientsParams::from_grads(loss.backward(), &model))
+                    (l, w, GradientsParams::from_grads(loss.backward(), &model), extra)
                 })
                 .collect();
-            for (l, w, grads) in parts {
+            for (l, w, grads, extra) in parts {
                 loss += l;
                 weight_sum += w;
                 accumulator.accumulate(&self.model, grads);
+                extras.push(extra);
             }
         }
-        BatchGradients {
+        let g = BatchGradients {
             grads: accumulator.grads(),
             loss,
             weight_sum,
-        }
+        };
+        (g, extras)
     }
 
     /// One learner step: [`Learner::gradients`], then Adam.
@@ -262,10 +287,21 @@ impl Learner {
             (0.0, (b * p) as f64)
         } else {
             let g = self.gradients(traj);
-            self.model = self.optim.step(self.config.lr, self.model.clone(), g.grads);
-            (g.loss, g.weight_sum)
+            self.apply(g)
         };
         self.step += 1;
+        self.stats(traj, loss_value, weight_sum)
+    }
+
+    /// Adam on the batch's gradients; returns its loss and weight sum.
+    fn apply(&mut self, g: BatchGradients) -> (f64, f64) {
+        self.model = self.optim.step(self.config.lr, self.model.clone(), g.grads);
+        (g.loss, g.weight_sum)
+    }
+
+    /// A finished step's statistics.
+    fn stats(&self, traj: &Trajectories, loss: f64, weight_sum: f64) -> StepStats {
+        let (b, p) = (traj.instances.len(), traj.per_instance);
         let best: f64 = traj
             .costs
             .chunks(p)
@@ -273,7 +309,7 @@ impl Learner {
             .sum();
         StepStats {
             step: self.step,
-            loss: loss_value,
+            loss,
             mean_cost: traj.costs.iter().sum::<f64>() / (b * p) as f64,
             best_cost: best / b as f64,
             mean_weight: weight_sum / (b * p) as f64,
@@ -481,28 +517,6 @@ fn adam(cfg: &OptimConfig) -> AdamConfig {
 
 fn scalar<const D: usize>(t: &Tensor<D>) -> f64 {
     crate::model::decoder::to_vec(t.clone())[0] as f64
-}
-
-/// Trains in one process, rollouts and learner steps in turn: the reference
-/// the actor-learner system must match step for step (synchronous mode, one
-/// worker), and the loop tests and benchmarks use. Step s trains on batch 0
-/// of actor 0, worker 0 under weights version s
-/// ([`crate::actor::generate_batch`]): `batch_size` fresh instances of
-/// `class` with POMO sampling rollouts from the current weights.
-pub fn train_single_process(
-    learner: &mut Learner,
-    class: crate::ProblemClass,
-    batch_size: usize,
-    steps: u64,
-    mut on_step: impl FnMut(&StepStats),
-) {
-    let id = crate::actor::WorkerId { actor: 0, worker: 0 };
-    for _ in 0..steps {
-        let policy = learner.inference_model();
-        let (batch, _) = crate::actor::generate_batch(&policy, learner.step, class, batch_size, learner.seed, id, 0);
-        let stats = learner.train_step(&Trajectories::from_actor_batches(&[batch]));
-        on_step(&stats);
-    }
 }
 
 impl<'a> Trajectories<'a> {

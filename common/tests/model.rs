@@ -299,6 +299,61 @@ fn chunks_run_in_parallel_give_the_gradients_of_the_whole_batch() {
 }
 
 #[test]
+fn sampling_inside_the_learner_step_gives_the_rollouts_and_step_of_an_actor_and_a_learner() {
+    let insts = instances(5, Distribution::Cluster, 21, 6);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    // Three chunks of two instances: the shared encoding is sliced as the learner slices it.
+    let optim = OptimConfig {
+        chunk_elements: 2 * 5 * 10 * 11,
+        ..OptimConfig::default()
+    };
+    let mut apart = Learner::new(&cfg, optim.clone(), 4, &device());
+    let mut together = Learner::new(&cfg, optim, 4, &device());
+    for step in 0..2 {
+        let batch = rollout(
+            &apart.inference_model(),
+            &refs,
+            &[0; 6],
+            Decode::Sample(5),
+            &mut Pcg64::seed(step),
+        );
+        let want = apart.train_step(&Trajectories::from_rollouts(refs.clone(), &batch));
+        let (got, sampled) = together.sample_and_step(&refs, &mut Pcg64::seed(step));
+        let tours =
+            |b: &common::rollout::RolloutBatch| b.rollouts.iter().map(|r| r.actions.clone()).collect::<Vec<_>>();
+        assert_eq!(tours(&sampled), tours(&batch), "step {step}: the same tours");
+        // Rounding apart: the behaviour log-probabilities come from encodings of different slices.
+        assert!(
+            (got.loss - want.loss).abs() < 1e-5,
+            "step {step}: loss {} vs {}",
+            got.loss,
+            want.loss
+        );
+        assert_eq!(
+            (got.step, got.mean_cost, got.best_cost),
+            (want.step, want.mean_cost, want.best_cost)
+        );
+        let (a, b) = (sampled.mean_p_stay.unwrap(), batch.mean_p_stay.unwrap());
+        assert!((a - b).abs() < 1e-6, "mean p_stay {a} vs {b}");
+    }
+    let greedy = |l: &Learner| {
+        rollout(
+            &l.inference_model(),
+            &refs,
+            &[0; 6],
+            Decode::Greedy,
+            &mut Pcg64::seed(0),
+        )
+    };
+    let (a, b) = (greedy(&apart), greedy(&together));
+    for (x, y) in a.rollouts.iter().zip(&b.rollouts) {
+        assert_eq!(x.actions, y.actions);
+        assert!((x.log_prob - y.log_prob).abs() < 1e-5, "weights after two steps differ");
+    }
+}
+
+#[test]
 fn checkpoint_round_trip_gives_identical_outputs_and_state() {
     let insts = instances(5, Distribution::Cluster, 8, 4);
     let refs: Vec<&Instance> = insts.iter().collect();

@@ -16,7 +16,7 @@ use anyhow::{Result, bail};
 use common::model::{Backend, PolicyConfig};
 use common::rng::Pcg64;
 use common::rollout::{Decode, rollout};
-use common::train::{Learner, OptimConfig, Trajectories};
+use common::train::{Learner, OptimConfig};
 use common::{Generator, Instance, ProblemClass};
 use std::time::Instant;
 
@@ -108,8 +108,8 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
         let zeros = vec![0; refs.len()];
         match o.what {
             What::Train => {
-                let batch = rollout(&learner.inference_model(), &refs, &zeros, Decode::Sample(n), &mut rng);
-                learner.train_step(&Trajectories::from_rollouts(refs.clone(), &batch));
+                // As `learner train` does: sampling and learning share one encoder pass.
+                learner.sample_and_step(&refs, &mut rng);
             }
             What::Rollout => {
                 rollout(&learner.inference_model(), &refs, &zeros, Decode::Sample(n), &mut rng);
