@@ -158,7 +158,7 @@ impl Learner {
 
     /// Teacher-forced log pi of each trajectory, [B, P] (autodiff graph attached).
     pub fn trajectory_log_probs(&self, traj: &Trajectories) -> Tensor<2> {
-        let enc = self.model.encode(&traj.instances, &vec![0; traj.instances.len()]);
+        let enc = encode_as_given(&self.model, &traj.instances);
         self.log_probs_of(&self.model, &enc, traj)
     }
 
@@ -190,7 +190,7 @@ impl Learner {
     /// w = min(1, pi/mu), detached, for trajectories from older weights;
     /// loss = -mean(w * advantage * log pi). Returns (loss, w).
     pub fn loss(&self, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
-        let enc = self.model.encode(&traj.instances, &vec![0; traj.instances.len()]);
+        let enc = encode_as_given(&self.model, &traj.instances);
         self.loss_of(&self.model, &enc, traj)
     }
 
@@ -221,7 +221,7 @@ impl Learner {
         let n = traj.instances[0].n_pairs();
         let (g, _) = self.chunked_gradients(traj.instances.len(), traj.per_instance, n, |model, range| {
             let part = traj.slice(range);
-            let enc = model.encode(&part.instances, &vec![0; part.instances.len()]);
+            let enc = encode_as_given(model, &part.instances);
             (self.loss_of(model, &enc, &part), ())
         });
         g
@@ -513,6 +513,11 @@ fn adam(cfg: &OptimConfig) -> AdamConfig {
     AdamConfig::new()
         .with_epsilon(1e-8)
         .with_grad_clipping(cfg.grad_clip_norm.map(GradientClippingConfig::Norm))
+}
+
+/// `instances` encoded by `model` as given (no symmetry): what the learner trains on.
+fn encode_as_given(model: &Policy, instances: &[&Instance]) -> Encoded {
+    model.encode(instances, &vec![0; instances.len()])
 }
 
 fn scalar<const D: usize>(t: &Tensor<D>) -> f64 {

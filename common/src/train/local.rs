@@ -1,7 +1,7 @@
 //! Single-process training: the learner samples its own rollouts, and one
 //! encoder pass serves both them and the teacher-forced pass.
 
-use super::{Learner, StepStats, Trajectories};
+use super::{Learner, StepStats, Trajectories, encode_as_given};
 use crate::actor::{WorkerId, batch_instances, batch_rollout_rng};
 use crate::instance::Instance;
 use crate::model::PomoStart;
@@ -42,7 +42,7 @@ impl Learner {
         let p = rollouts_per_instance(n, decode);
         let (g, parts) = self.chunked_gradients(instances.len(), p, n, |model, range| {
             let part = &instances[range.clone()];
-            let enc = model.encode(part, &vec![0; part.len()]);
+            let enc = encode_as_given(model, part);
             let arrays = model.inference_arrays(&enc);
             let batch = decode_seeded(model, &[arrays], part, decode, &seeds[range]);
             let traj = Trajectories::from_rollouts(part.to_vec(), &batch);
