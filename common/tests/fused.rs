@@ -118,3 +118,61 @@ fn fused_log_softmax_matches_the_composed_one_clipped_or_not() {
         );
     }
 }
+
+/// The composed glimpse weights: both tables' rows gathered and added, then
+/// the masked softmax (what `decoder::glimpse_weights` runs off flex).
+fn composed_glimpse(ta: Tensor<2>, tb: Tensor<2>, a: &[i64], b: &[i64], feasible: Tensor<3>) -> Tensor<4> {
+    let [batch, q, n] = feasible.dims();
+    let heads = ta.dims()[1] / n;
+    let rows = |r: &[i64]| Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(r.to_vec(), [r.len()]), &device());
+    let scores = (ta.select(0, rows(a)) + tb.select(0, rows(b)))
+        .reshape([batch, q, heads, n])
+        .swap_dims(1, 2);
+    composed::masked_softmax(scores, feasible.reshape([batch, 1, q, n]), 3)
+}
+
+#[test]
+fn fused_glimpse_weights_match_the_composed_ones_and_survive_underflow() {
+    let mut rng = Pcg64::seed(9);
+    let (batch, heads, q, n, ra, rb) = (2, 3, 5, 7, 2 * 7, 2 * 3);
+    // scale 60: rows whose two shifts multiply to nothing take the exact path.
+    for scale in [4.0, 60.0] {
+        let ta = random([1, 1, ra, heads * n], scale, &mut rng);
+        let tb = random([1, 1, rb, heads * n], scale, &mut rng);
+        let a: Vec<i64> = (0..batch * q)
+            .map(|r| ((r / q) * 7 + rng.next_u64() as usize % 7) as i64)
+            .collect();
+        let b: Vec<i64> = (0..batch * q)
+            .map(|r| ((r / q) * 3 + rng.next_u64() as usize % 3) as i64)
+            .collect();
+        let f = mask([1, batch, q, n], &mut rng);
+        let w = random([batch, heads, q, n], 1.0, &mut rng);
+        let run = |fused_op: bool| {
+            let d = device();
+            let leaf = |v: &[f32], r: usize| {
+                Tensor::<2>::from_data(TensorData::new(v.to_vec(), [r, heads * n]), &d).require_grad()
+            };
+            let (ta, tb) = (leaf(&ta, ra), leaf(&tb, rb));
+            let feasible = Tensor::<3>::from_data(TensorData::new(f.clone(), [batch, q, n]), &d);
+            let p = if fused_op {
+                let rows =
+                    |r: &[i64]| Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(r.to_vec(), [r.len()]), &d);
+                fused::glimpse_weights(ta.clone(), tb.clone(), rows(&a), rows(&b), feasible)
+            } else {
+                composed_glimpse(ta.clone(), tb.clone(), &a, &b, feasible)
+            };
+            let w = Tensor::<4>::from_data(TensorData::new(w.clone(), [batch, heads, q, n]), &d);
+            let grads = (p.clone() * w).sum().backward();
+            let (ga, gb) = (
+                ta.grad(&grads).expect("ta's gradient"),
+                tb.grad(&grads).expect("tb's gradient"),
+            );
+            (values(p), values(ga), values(gb))
+        };
+        let ((p, ga, gb), (p0, ga0, gb0)) = (run(true), run(false));
+        assert_close(&p, &p0, 1e-5, &format!("glimpse weights (scale {scale})"));
+        assert_close(&ga, &ga0, 1e-4, &format!("gradient of table a (scale {scale})"));
+        assert_close(&gb, &gb0, 1e-4, &format!("gradient of table b (scale {scale})"));
+        assert!(p.contains(&0.0) && ga.iter().any(|&g| g != 0.0) && gb.iter().any(|&g| g != 0.0));
+    }
+}

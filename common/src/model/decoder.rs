@@ -105,7 +105,7 @@ impl PointerDecoder {
         b_rows: Tensor<1, Int>,
         feasible: Tensor<3>,
     ) -> Tensor<3> {
-        let [b, q, n] = feasible.dims();
+        let [b, _, n] = feasible.dims();
         let heads = self.n_heads;
         let scale = 1.0 / ((cache.qa.dims()[2] / heads) as f64).sqrt();
         // [B * rows, heads * N]: row r's compatibility with node j at [r, h * N + j].
@@ -117,10 +117,7 @@ impl PointerDecoder {
                 .swap_dims(1, 2)
                 .reshape([b * rows, heads * n])
         };
-        let scores = (table(&cache.qa).select(0, a_rows) + table(&cache.qb).select(0, b_rows))
-            .reshape([b, q, heads, n])
-            .swap_dims(1, 2);
-        let weights = masked_softmax(scores, feasible.clone().reshape([b, 1, q, n]), 3);
+        let weights = glimpse_weights(table(&cache.qa), table(&cache.qb), a_rows, b_rows, feasible.clone());
         let glimpse = merge_heads(weights.matmul(cache.v.clone()));
         let u = glimpse.matmul(cache.keys_t.clone()) + cache.key_bias.clone();
         clipped_log_softmax(u, feasible, self.logit_clip)
@@ -143,6 +140,30 @@ impl PointerDecoder {
             logit_clip: self.logit_clip as f32,
         }
     }
+}
+
+/// The glimpse's weights [B, heads, Q, N]: the softmax over the feasible nodes
+/// (`feasible` [B, Q, N]) of each query's two compatibility rows added, read
+/// from the tables `ta` [RA, heads * N] and `tb` [RB, heads * N] at `a_rows`
+/// and `b_rows` [B * Q]. Fused on flex (one pass, exponentials per table
+/// row: see [`super::fused`]), composed elsewhere.
+fn glimpse_weights(
+    ta: Tensor<2>,
+    tb: Tensor<2>,
+    a_rows: Tensor<1, Int>,
+    b_rows: Tensor<1, Int>,
+    feasible: Tensor<3>,
+) -> Tensor<4> {
+    #[cfg(feature = "flex")]
+    if super::fused::available(&feasible.device()) {
+        return super::fused::glimpse_weights(ta, tb, a_rows, b_rows, feasible);
+    }
+    let [b, q, n] = feasible.dims();
+    let heads = ta.dims()[1] / n;
+    let scores = (ta.select(0, a_rows) + tb.select(0, b_rows))
+        .reshape([b, q, heads, n])
+        .swap_dims(1, 2);
+    masked_softmax(scores, feasible.reshape([b, 1, q, n]), 3)
 }
 
 /// The gate (paper Section 4.3): an MLP over [h_last, mean of the current

@@ -17,6 +17,15 @@
 //!   `dz_j = a_j (dl_j - p_j sum_k a_k dl_k)` with `p_j = e^{l_j}`, then
 //!   `dx_j = dz_j C (1 - tanh^2 x_j)` when clipped.
 //!
+//! * the pointer decoders' glimpse weights (see [`FusedOps::glimpse_weights`]):
+//!   the masked softmax of `s = A[a] + B[b]`, two rows of compatibility
+//!   tables added per query. Since `e^{A+B} = e^A e^B`, the exponentials are
+//!   taken once per table row (N rows, not one per decoding step of every
+//!   rollout), each row shifted by its own maximum; a query multiplies two
+//!   rows. Where that product underflows (the two shifts far from the
+//!   query's own maximum) the row is recomputed from the scores. Backward:
+//!   the softmax's `ds`, summed into the table rows each query read.
+//!
 //! Other backends (ndarray, wgpu) take the composed versions in
 //! [`super::attention`]; `tests/model.rs` checks both give the same values
 //! and gradients.
@@ -27,9 +36,9 @@ use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, Dispatch, DispatchDevice, Flex, backend_extension};
-use burn::tensor::{Device, Tensor};
+use burn::backend::tensor::{FloatTensor, IntTensor};
+use burn::backend::{Autodiff, Backend, Dispatch, DispatchDevice, Flex, TensorMetadata, backend_extension};
+use burn::tensor::{DType, Device, Int, Shape, Tensor};
 
 /// The fused row operations. `allowed` is 1.0 / 0.0 with the rank of `x`,
 /// each dimension equal to x's or 1 (broadcast), the last equal.
@@ -50,6 +59,20 @@ pub trait FusedOps: Backend {
         grad: FloatTensor<Self>,
         clip: f32,
     ) -> FloatTensor<Self>;
+    /// Glimpse weights `p [B, heads, Q, N]`: for query r = b Q + q and head h,
+    /// the softmax over the feasible nodes j (`feasible [B, Q, N]`, 1 / 0) of
+    /// `ta[a_rows[r], h N + j] + tb[b_rows[r], h N + j]`; tables `[rows, heads N]`.
+    fn glimpse_weights(
+        ta: FloatTensor<Self>,
+        tb: FloatTensor<Self>,
+        a_rows: IntTensor<Self>,
+        b_rows: IntTensor<Self>,
+        feasible: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+    /// The gradient of a table that queries read by `rows` ([B Q]), from the
+    /// scores' gradient `ds [B, heads, Q, N]`: `[table_rows, heads N]`, each
+    /// query's rows summed into the row it read.
+    fn table_rows_grad(ds: FloatTensor<Self>, rows: IntTensor<Self>, table_rows: usize) -> FloatTensor<Self>;
 }
 
 /// Whether `device` runs the fused operations (flex, with or without autodiff).
@@ -72,6 +95,34 @@ pub fn masked_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, clip
         allowed.into_dispatch(),
         clip,
     ))
+}
+
+/// [`FusedOps::glimpse_weights`] on tensors (flex devices only: see [`available`]).
+/// ta [RA, heads N], tb [RB, heads N], a_rows / b_rows [B Q], feasible [B, Q, N] -> [B, heads, Q, N]
+pub fn glimpse_weights(
+    ta: Tensor<2>,
+    tb: Tensor<2>,
+    a_rows: Tensor<1, Int>,
+    b_rows: Tensor<1, Int>,
+    feasible: Tensor<3>,
+) -> Tensor<4> {
+    Tensor::from_dispatch(<Dispatch as FusedOps>::glimpse_weights(
+        ta.into_dispatch(),
+        tb.into_dispatch(),
+        a_rows.into_dispatch(),
+        b_rows.into_dispatch(),
+        feasible.into_dispatch(),
+    ))
+}
+
+/// Row indices as usize (flex stores them as i64 or i32).
+fn indices(t: &IntTensor<Flex>) -> Vec<usize> {
+    let t = t.to_contiguous();
+    match t.dtype() {
+        DType::I64 => t.as_slice::<i64>().expect("i64").iter().map(|&i| i as usize).collect(),
+        DType::I32 => t.as_slice::<i32>().expect("i32").iter().map(|&i| i as usize).collect(),
+        other => panic!("row indices of dtype {other:?}"),
+    }
 }
 
 /// A float tensor's values, contiguous (copied only when they are not), and its dimensions.
@@ -217,6 +268,82 @@ pub mod kernels {
         }
     }
 
+    /// p [B, heads, Q, N] <- the glimpse weights of [`FusedOps::glimpse_weights`].
+    #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+    #[allow(clippy::too_many_arguments)]
+    pub fn glimpse_weights(
+        ta: &[f32],
+        tb: &[f32],
+        a_rows: &[usize],
+        b_rows: &[usize],
+        feasible: &[f32],
+        [batch, heads, queries, n]: [usize; 4],
+        p: &mut [f32],
+    ) {
+        let exp_rows = |t: &[f32]| {
+            let mut e = t.to_vec();
+            for row in e.chunks_exact_mut(n) {
+                let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+                row.iter_mut().for_each(|v| *v -= max);
+                exp_in_place(row);
+            }
+            e
+        };
+        let (ea, eb) = (exp_rows(ta), exp_rows(tb));
+        let row_of = |table: usize, h: usize| (table * heads + h) * n;
+        for (k, out) in p.chunks_exact_mut(n).enumerate() {
+            let (q, h, b) = (k % queries, (k / queries) % heads, k / (queries * heads));
+            let r = b * queries + q;
+            let f = &feasible[r * n..][..n];
+            let (ia, ib) = (row_of(a_rows[r], h), row_of(b_rows[r], h));
+            let total = product_sum(&ea[ia..][..n], &eb[ib..][..n], f, out);
+            if total > 1e-20 {
+                let inv = 1.0 / total;
+                out.iter_mut().for_each(|v| *v *= inv);
+            } else {
+                // Underflow (or nothing feasible): the exact softmax of this row's scores.
+                for ((o, &x), &y) in out.iter_mut().zip(&ta[ia..][..n]).zip(&tb[ib..][..n]) {
+                    *o = x + y;
+                }
+                softmax(out, f, &[0], n);
+            }
+        }
+        debug_assert_eq!(p.len(), batch * heads * queries * n);
+    }
+
+    /// out <- [`FusedOps::table_rows_grad`] of ds [B, heads, Q, N] (out zeroed, [rows, heads N]).
+    #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+    pub fn table_rows_grad(ds: &[f32], rows: &[usize], [heads, queries, n]: [usize; 3], out: &mut [f32]) {
+        for (k, g) in ds.chunks_exact(n).enumerate() {
+            let (q, h, b) = (k % queries, (k / queries) % heads, k / (queries * heads));
+            let dst = &mut out[(rows[b * queries + q] * heads + h) * n..][..n];
+            for (d, &g) in dst.iter_mut().zip(g) {
+                *d += g;
+            }
+        }
+    }
+
+    /// out <- a b f element-wise; returns its sum (eight accumulators, as [`dot`]).
+    #[inline(always)]
+    fn product_sum(a: &[f32], b: &[f32], f: &[f32], out: &mut [f32]) -> f32 {
+        let mut acc = [0f32; 8];
+        let mut tail = 0.0;
+        let n8 = out.len() / 8 * 8;
+        for c in (0..n8).step_by(8) {
+            for l in 0..8 {
+                let v = a[c + l] * b[c + l] * f[c + l];
+                out[c + l] = v;
+                acc[l] += v;
+            }
+        }
+        for j in n8..out.len() {
+            let v = a[j] * b[j] * f[j];
+            out[j] = v;
+            tail += v;
+        }
+        acc.iter().sum::<f32>() + tail
+    }
+
     /// A row with nothing allowed has max -inf: shift by 0 instead (its output is all masked anyway).
     #[inline(always)]
     fn finite_or_zero(max: f32) -> f32 {
@@ -259,9 +386,41 @@ impl FusedOps for Flex {
         kernels::log_softmax_backward(&l, &x, &a, &rows, dims[dims.len() - 1], clip, g.storage_mut::<f32>());
         g
     }
+
+    fn glimpse_weights(
+        ta: FloatTensor<Self>,
+        tb: FloatTensor<Self>,
+        a_rows: IntTensor<Self>,
+        b_rows: IntTensor<Self>,
+        feasible: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        let ((adims, ta), (_, tb), (fdims, f)) = (values(&ta), values(&tb), values(&feasible));
+        let [batch, queries, n] = fdims[..] else {
+            panic!("feasible is [B, Q, N], not {fdims:?}")
+        };
+        let heads = adims[1] / n;
+        let dims = [batch, heads, queries, n];
+        let mut p = <FloatTensor<Flex>>::empty(Shape::from(dims.to_vec()), DType::F32);
+        let (a_rows, b_rows) = (indices(&a_rows), indices(&b_rows));
+        assert_eq!(a_rows.len(), batch * queries, "one a row per query");
+        assert_eq!(b_rows.len(), batch * queries, "one b row per query");
+        kernels::glimpse_weights(&ta, &tb, &a_rows, &b_rows, &f, dims, p.storage_mut::<f32>());
+        p
+    }
+
+    fn table_rows_grad(ds: FloatTensor<Self>, rows: IntTensor<Self>, table_rows: usize) -> FloatTensor<Self> {
+        let (dims, g) = values(&ds);
+        let [_, heads, queries, n] = dims[..] else {
+            panic!("ds is [B, heads, Q, N], not {dims:?}")
+        };
+        let mut out = <FloatTensor<Flex>>::zeros(Shape::from(vec![table_rows, heads * n]), DType::F32);
+        kernels::table_rows_grad(&g, &indices(&rows), [heads, queries, n], out.storage_mut::<f32>());
+        out
+    }
 }
 
-/// Autodiff: x is the only input with a gradient (`allowed` is a constant).
+/// Autodiff: x (and for the glimpse the two tables) are the inputs with a
+/// gradient; masks and row indices are constants.
 impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
     fn masked_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>) -> FloatTensor<Self> {
         #[derive(Debug)]
@@ -331,5 +490,63 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
         _: f32,
     ) -> FloatTensor<Self> {
         unimplemented!("second derivatives of the fused log-softmax are not needed")
+    }
+    fn glimpse_weights(
+        ta: FloatTensor<Self>,
+        tb: FloatTensor<Self>,
+        a_rows: IntTensor<Self>,
+        b_rows: IntTensor<Self>,
+        feasible: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct GlimpseBackward;
+
+        impl<B: Backend + FusedOps> Backward<B, 2> for GlimpseBackward {
+            /// The weights p, both tables' row indices and row counts.
+            type State = (FloatTensor<B>, IntTensor<B>, IntTensor<B>, usize, usize);
+
+            fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let [pa, pb] = ops.parents;
+                let grad = grads.consume::<B>(&ops.node);
+                let (p, a_rows, b_rows, ra, rb) = ops.state;
+                let ds = B::masked_softmax_backward(p, grad);
+                if let Some(pa) = pa {
+                    grads.register::<B>(pa.id, B::table_rows_grad(ds.clone(), a_rows, ra));
+                }
+                if let Some(pb) = pb {
+                    grads.register::<B>(pb.id, B::table_rows_grad(ds, b_rows, rb));
+                }
+            }
+        }
+
+        let feasible = feasible.into_primitive();
+        let (ra, rb) = (ta.primitive().shape()[0], tb.primitive().shape()[0]);
+        match GlimpseBackward
+            .prepare::<C>([ta.node(), tb.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let p = B::glimpse_weights(
+                    ta.into_primitive(),
+                    tb.into_primitive(),
+                    a_rows.clone(),
+                    b_rows.clone(),
+                    feasible,
+                );
+                prep.finish((p.clone(), a_rows, b_rows, ra, rb), p)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::glimpse_weights(
+                ta.into_primitive(),
+                tb.into_primitive(),
+                a_rows,
+                b_rows,
+                feasible,
+            )),
+        }
+    }
+
+    fn table_rows_grad(_: FloatTensor<Self>, _: IntTensor<Self>, _: usize) -> FloatTensor<Self> {
+        unimplemented!("second derivatives of the fused glimpse are not needed")
     }
 }
