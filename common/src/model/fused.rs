@@ -24,7 +24,8 @@
 //!   rollout), each row shifted by its own maximum; a query multiplies two
 //!   rows. Where that product underflows (the two shifts far from the
 //!   query's own maximum) the row is recomputed from the scores. Backward:
-//!   the softmax's `ds`, summed into the table rows each query read.
+//!   the softmax's `ds`, summed into the two table rows each query read, in
+//!   the same pass.
 //!
 //! Other backends (ndarray, wgpu) take the composed versions in
 //! [`super::attention`]; `tests/model.rs` checks both give the same values
@@ -38,7 +39,7 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::{FloatTensor, IntTensor};
 use burn::backend::{Autodiff, Backend, Dispatch, DispatchDevice, Flex, TensorMetadata, backend_extension};
-use burn::tensor::{DType, Device, Int, Shape, Tensor};
+use burn::tensor::{DType, Device, Int, Slice, Tensor};
 
 /// The fused row operations. `allowed` is 1.0 / 0.0 with the rank of `x`,
 /// each dimension equal to x's or 1 (broadcast), the last equal.
@@ -69,10 +70,18 @@ pub trait FusedOps: Backend {
         b_rows: IntTensor<Self>,
         feasible: FloatTensor<Self>,
     ) -> FloatTensor<Self>;
-    /// The gradient of a table that queries read by `rows` ([B Q]), from the
-    /// scores' gradient `ds [B, heads, Q, N]`: `[table_rows, heads N]`, each
-    /// query's rows summed into the row it read.
-    fn table_rows_grad(ds: FloatTensor<Self>, rows: IntTensor<Self>, table_rows: usize) -> FloatTensor<Self>;
+    /// The gradients of both tables of [`FusedOps::glimpse_weights`] from its
+    /// output `p` and the output's gradient: `[ra + rb, heads N]`, table a's
+    /// `ra` rows first. Each query's scores' gradient `ds = p (dp - sum p dp)`
+    /// is summed into the two rows it read.
+    fn glimpse_weights_backward(
+        p: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        a_rows: IntTensor<Self>,
+        b_rows: IntTensor<Self>,
+        ra: usize,
+        rb: usize,
+    ) -> FloatTensor<Self>;
 }
 
 /// Whether `device` runs the fused operations (flex, with or without autodiff).
@@ -113,6 +122,14 @@ pub fn glimpse_weights(
         b_rows.into_dispatch(),
         feasible.into_dispatch(),
     ))
+}
+
+/// A new flex tensor holding `values`. Not `FlexTensor::empty`: that zeroes
+/// a byte vector and then copies it to an aligned buffer (measured: a tenth
+/// of a pdp80 training step in the matmuls' outputs), where `Vec<f32>` is
+/// already aligned for f32.
+fn tensor(values: Vec<f32>, dims: &[usize]) -> FloatTensor<Flex> {
+    FloatTensor::<Flex>::from_data(burn::tensor::TensorData::new(values, dims.to_vec()))
 }
 
 /// Row indices as usize (flex stores them as i64 or i32).
@@ -311,14 +328,29 @@ pub mod kernels {
         debug_assert_eq!(p.len(), batch * heads * queries * n);
     }
 
-    /// out <- [`FusedOps::table_rows_grad`] of ds [B, heads, Q, N] (out zeroed, [rows, heads N]).
+    /// (da, db) <- [`FusedOps::glimpse_weights_backward`] from p and dp, both
+    /// [B, heads, Q, N]; da [RA, heads N] and db [RB, heads N] start zeroed.
     #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-    pub fn table_rows_grad(ds: &[f32], rows: &[usize], [heads, queries, n]: [usize; 3], out: &mut [f32]) {
-        for (k, g) in ds.chunks_exact(n).enumerate() {
+    #[allow(clippy::too_many_arguments)]
+    pub fn glimpse_weights_backward(
+        p: &[f32],
+        dp: &[f32],
+        a_rows: &[usize],
+        b_rows: &[usize],
+        [heads, queries, n]: [usize; 3],
+        da: &mut [f32],
+        db: &mut [f32],
+    ) {
+        for (k, (p, g)) in p.chunks_exact(n).zip(dp.chunks_exact(n)).enumerate() {
             let (q, h, b) = (k % queries, (k / queries) % heads, k / (queries * heads));
-            let dst = &mut out[(rows[b * queries + q] * heads + h) * n..][..n];
-            for (d, &g) in dst.iter_mut().zip(g) {
-                *d += g;
+            let r = b * queries + q;
+            let d = dot(p, g);
+            let ra = &mut da[(a_rows[r] * heads + h) * n..][..n];
+            let rb = &mut db[(b_rows[r] * heads + h) * n..][..n];
+            for j in 0..n {
+                let ds = p[j] * (g[j] - d);
+                ra[j] += ds;
+                rb[j] += ds;
             }
         }
     }
@@ -400,22 +432,32 @@ impl FusedOps for Flex {
         };
         let heads = adims[1] / n;
         let dims = [batch, heads, queries, n];
-        let mut p = <FloatTensor<Flex>>::empty(Shape::from(dims.to_vec()), DType::F32);
+        let mut p = vec![0f32; dims.iter().product()];
         let (a_rows, b_rows) = (indices(&a_rows), indices(&b_rows));
         assert_eq!(a_rows.len(), batch * queries, "one a row per query");
         assert_eq!(b_rows.len(), batch * queries, "one b row per query");
-        kernels::glimpse_weights(&ta, &tb, &a_rows, &b_rows, &f, dims, p.storage_mut::<f32>());
-        p
+        kernels::glimpse_weights(&ta, &tb, &a_rows, &b_rows, &f, dims, &mut p);
+        tensor(p, &dims)
     }
 
-    fn table_rows_grad(ds: FloatTensor<Self>, rows: IntTensor<Self>, table_rows: usize) -> FloatTensor<Self> {
-        let (dims, g) = values(&ds);
+    fn glimpse_weights_backward(
+        p: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        a_rows: IntTensor<Self>,
+        b_rows: IntTensor<Self>,
+        ra: usize,
+        rb: usize,
+    ) -> FloatTensor<Self> {
+        let ((dims, p), (gdims, g)) = (values(&p), values(&grad));
+        assert_eq!(dims, gdims, "gradient of the glimpse weights' shape");
         let [_, heads, queries, n] = dims[..] else {
-            panic!("ds is [B, heads, Q, N], not {dims:?}")
+            panic!("glimpse weights are [B, heads, Q, N], not {dims:?}")
         };
-        let mut out = <FloatTensor<Flex>>::zeros(Shape::from(vec![table_rows, heads * n]), DType::F32);
-        kernels::table_rows_grad(&g, &indices(&rows), [heads, queries, n], out.storage_mut::<f32>());
-        out
+        let mut out = vec![0f32; (ra + rb) * heads * n];
+        let (da, db) = out.split_at_mut(ra * heads * n);
+        let (a_rows, b_rows) = (indices(&a_rows), indices(&b_rows));
+        kernels::glimpse_weights_backward(&p, &g, &a_rows, &b_rows, [heads, queries, n], da, db);
+        tensor(out, &[ra + rb, heads * n])
     }
 }
 
@@ -509,12 +551,13 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
                 let [pa, pb] = ops.parents;
                 let grad = grads.consume::<B>(&ops.node);
                 let (p, a_rows, b_rows, ra, rb) = ops.state;
-                let ds = B::masked_softmax_backward(p, grad);
+                let both = B::glimpse_weights_backward(p, grad, a_rows, b_rows, ra, rb);
+                let rows = |r: std::ops::Range<usize>| B::float_slice(both.clone(), &[Slice::from(r)]);
                 if let Some(pa) = pa {
-                    grads.register::<B>(pa.id, B::table_rows_grad(ds.clone(), a_rows, ra));
+                    grads.register::<B>(pa.id, rows(0..ra));
                 }
                 if let Some(pb) = pb {
-                    grads.register::<B>(pb.id, B::table_rows_grad(ds, b_rows, rb));
+                    grads.register::<B>(pb.id, rows(ra..ra + rb));
                 }
             }
         }
@@ -546,7 +589,14 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
         }
     }
 
-    fn table_rows_grad(_: FloatTensor<Self>, _: IntTensor<Self>, _: usize) -> FloatTensor<Self> {
+    fn glimpse_weights_backward(
+        _: FloatTensor<Self>,
+        _: FloatTensor<Self>,
+        _: IntTensor<Self>,
+        _: IntTensor<Self>,
+        _: usize,
+        _: usize,
+    ) -> FloatTensor<Self> {
         unimplemented!("second derivatives of the fused glimpse are not needed")
     }
 }
