@@ -9,7 +9,10 @@
 #
 # The run itself lives in runs/ship/CLASS (the full checkpoint with the
 # optimiser, metrics.jsonl and the MCAP logs, one per invocation); it is not
-# shipped, so keep it to continue training later. Run from any directory.
+# shipped, so keep it to continue training later; without it (a new machine)
+# the run starts from the shipped policy here with a fresh optimiser
+# (`learner --init-from`); FROM_SCRATCH=1 trains anew from step 0 instead
+# (to reproduce a policy). Run from any directory.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 class=${1:?usage: checkpoints/train.sh CLASS [MAX_STEPS]}
@@ -22,10 +25,25 @@ if [ -z "${LEARNER:-}" ]; then
 fi
 bin=${LEARNER:-${CARGO_TARGET_DIR:-target}/release/learner}
 args=(--config "$dir/train.toml" --log-dir "$log")
-[ -f "$log/checkpoint/state.json" ] && args+=(--resume)
+if [ -f "$log/checkpoint/state.json" ]; then
+  args+=(--resume)
+elif [ -z "${FROM_SCRATCH:-}" ] && [ -f "$dir/state.json" ]; then
+  # No run here (a new machine: runs/ is not shipped), but a shipped policy:
+  # start from it with a fresh optimiser. Its summary and plots so far move to
+  # history/, since this run's logs begin at its step.
+  step=$(sed -n 's/^ *"step": *\([0-9]*\).*/\1/p' "$dir/state.json")
+  mkdir -p "$dir/history"
+  [ -f "$dir/summary.md" ] && mv "$dir/summary.md" "$dir/history/summary-to-step-$step.md"
+  [ -d "$dir/plots" ] && mv "$dir/plots" "$dir/history/plots-to-step-$step"
+  mkdir -p "$log/initial-policy"
+  cp "$dir/model.bpk" "$dir/state.json" "$log/initial-policy/"
+  args+=(--init-from "$log/initial-policy")
+fi
 [ -n "${2:-}" ] && args+=(--max-steps "$2")
 "$bin" "${args[@]}"
 "$bin" export --checkpoint "$log/checkpoint" --out "$dir"
-mapfile -t logs < <(ls "$log"/run.mcap; ls -v "$log"/run-from-step-*.mcap 2>/dev/null || true)
+logs=()
+[ -f "$log/run.mcap" ] && logs+=("$log/run.mcap")
+mapfile -t -O "${#logs[@]}" logs < <(ls -v "$log"/run-from-step-*.mcap 2>/dev/null || true)
 "$bin" replay "${logs[@]}" --summary > "$dir/summary.md"
 "$bin" replay "${logs[@]}" --plot "$dir/plots"

@@ -349,6 +349,19 @@ impl Learner {
         )
     }
 
+    /// A learner that starts from the policy in `dir` (a run's checkpoint
+    /// or a `learner export` of one, f16 or f32): its weights and step, with
+    /// a fresh optimiser under `config`, and `seed` for the streams that follow.
+    /// What continues training where the optimiser's state is gone (a run
+    /// on a new machine, a shipped policy): Adam's moments restart from zero.
+    pub fn warm_start(dir: &Path, config: OptimConfig, seed: u64, device: &Device) -> Result<Self, CheckpointError> {
+        let state = read_state(dir)?;
+        let mut learner = Learner::new(&state.policy, config, seed, device);
+        learner.model = load_policy_record(dir, &state.policy, &learner.device)?;
+        learner.step = state.step;
+        Ok(learner)
+    }
+
     /// Restores a learner written by [`Learner::save`], on `device`.
     pub fn load(dir: &Path, device: &Device) -> Result<Self, CheckpointError> {
         let state = read_state(dir)?;

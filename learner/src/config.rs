@@ -56,6 +56,10 @@ pub struct ServeConfig {
     /// Continue from LOG_DIR/checkpoint when there is one, else start fresh
     /// (what a restarted container wants).
     pub resume_if_present: bool,
+    /// Start from this policy (a `learner export` directory such as
+    /// checkpoints/pdp20-cluster, or a run's checkpoint/): its weights and
+    /// step, a fresh optimiser. A checkpoint to resume from takes precedence.
+    pub init_from: Option<PathBuf>,
     /// Share of learner steps whose trained trajectories go to the MCAP log
     /// (1: all, which `learner replay --retrain` needs; 0: none).
     pub episode_sampling: f64,
@@ -100,6 +104,7 @@ impl Default for ServeConfig {
             eval_every: 0,
             resume: false,
             resume_if_present: false,
+            init_from: None,
             episode_sampling: 1.0,
             auth_token_file: None,
             tls_cert: None,
@@ -171,6 +176,13 @@ pub struct ServeArgs {
     /// the same command then serves a first start and every restart.
     #[arg(long)]
     pub resume_if_present: bool,
+    /// Start from the policy in DIR, e.g. a shipped checkpoints/pdp20-cluster
+    /// or another run's checkpoint/: its weights and step count, with a fresh
+    /// Adam (the optimiser's moments start from zero). [model] must match the
+    /// policy's. Ignored when --resume or --resume-if-present finds a checkpoint
+    /// in LOG_DIR, so the same command also continues the run it started.
+    #[arg(long, value_name = "DIR")]
+    pub init_from: Option<PathBuf>,
     /// Seed of the weights and of every actor's streams. [default: 1]
     #[arg(long)]
     pub seed: Option<u64>,
@@ -265,6 +277,9 @@ impl ServeArgs {
         if self.validate.is_some() {
             c.validate = self.validate.clone();
         }
+        if self.init_from.is_some() {
+            c.init_from = self.init_from.clone();
+        }
         if let Some(r) = self.episode_sampling {
             c.episode_sampling = r;
         }
@@ -321,6 +336,14 @@ impl ServeConfig {
         }
         if self.max_epochs.is_some_and(|t| t <= 0.0 || t.is_nan()) {
             bail!("max_epochs must be a positive number");
+        }
+        if let Some(d) = &self.init_from
+            && !d.join("state.json").is_file()
+        {
+            bail!(
+                "init_from: {} holds no state.json (give a checkpoint directory: `learner export`'s output or a run's checkpoint/)",
+                d.display()
+            );
         }
         if let Some(v) = &self.validate
             && !v.is_file()

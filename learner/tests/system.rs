@@ -502,3 +502,110 @@ fn a_second_learner_of_the_same_run_is_refused() {
     let (ok, text) = first.finish(Duration::from_secs(60));
     assert!(ok, "the first learner failed:\n{text}");
 }
+
+#[test]
+fn a_run_started_from_an_exported_policy_continues_its_steps_with_a_fresh_optimiser() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let (full, policy, log) = (
+        dir.path().join("full"),
+        dir.path().join("policy"),
+        dir.path().join("run"),
+    );
+    let cfg: PolicyConfig = serde_json::from_str(MODEL).unwrap();
+    let optim = OptimConfig {
+        lr: 1e-3,
+        ..OptimConfig::default()
+    };
+    let device = Backend::Flex.device().unwrap();
+    let class: common::ProblemClass = "pdp10-cluster".parse().unwrap();
+    let mut trained = Learner::new(&cfg, optim.clone(), 7, &device);
+    train_single_process(&mut trained, class, 16, 3, |_| {});
+    trained.save(&full).unwrap();
+    // f32, so that the only difference from resuming `full` is the optimiser.
+    common::train::export_policy(&full, &policy, false, &device).unwrap();
+
+    let run = format!("t-init-{}", std::process::id());
+    let policy_arg = policy.to_str().unwrap();
+    let mut l = learner(
+        &log,
+        &run,
+        &[
+            "--init-from",
+            policy_arg,
+            "--max-steps",
+            "5",
+            "--max-staleness",
+            "0",
+            "--batch-size",
+            "16",
+            "--actor-batch",
+            "16",
+            "--seed",
+            "7",
+        ],
+    );
+    l.wait_for("gRPC on", Duration::from_secs(60));
+    let mut a = actor(&["--run", &run, "--workers", "1", "--id", "0"]);
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "learner failed:\n{text}");
+    let _ = a.finish(Duration::from_secs(20));
+    assert!(text.contains("starting from the policy in"), "{text}");
+    let m = metrics(&log);
+    let steps: Vec<u64> = m.iter().map(|r| r["step"].as_u64().unwrap()).collect();
+    assert_eq!(steps, vec![4, 5], "the step count continues the policy's");
+    let system: Vec<f64> = m.iter().map(|r| r["loss"].as_f64().unwrap()).collect();
+    let r = common::runlog::read(&log.join("run-from-step-3.mcap")).unwrap();
+    let e = r
+        .events
+        .iter()
+        .find(|e| e.kind == "initialised")
+        .expect("an initialised event");
+    assert!(e.text.contains(policy_arg), "{}", e.text);
+
+    let losses = |mut learner: Learner| {
+        let mut out = Vec::new();
+        train_single_process(&mut learner, class, 16, 2, |s| out.push(s.loss));
+        out
+    };
+    let warm = losses(Learner::warm_start(&policy, optim, 7, &device).unwrap());
+    for (k, (a, b)) in system.iter().zip(&warm).enumerate() {
+        assert!((a - b).abs() < 1e-5, "step {}: system {a} vs warm start {b}", k + 4);
+    }
+    // Resuming with the trained optimiser takes other steps: the moments were not carried over.
+    let resumed = losses(Learner::load(&full, &device).unwrap());
+    assert!(
+        (system[1] - resumed[1]).abs() > 1e-4,
+        "second step {} equals the resumed optimiser's {}",
+        system[1],
+        resumed[1]
+    );
+
+    // A policy of another shape, or a directory that holds none, is refused by name.
+    let o = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(learner_args(
+            &log,
+            &run,
+            &["--init-from", policy_arg, "--model", r#"{"n_layers":1}"#],
+        ))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("init_from") && err.contains("[model]"),
+        "{err}"
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args(learner_args(
+            &log,
+            &run,
+            &["--init-from", dir.path().to_str().unwrap(), "--print-config"],
+        ))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("init_from") && err.contains("no state.json"),
+        "{err}"
+    );
+}

@@ -7,7 +7,7 @@
 
 use crate::config::ServeConfig;
 use crate::supervisor::Supervisor;
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use common::actor_batch::{Accounting, Assembler, Offer, RejectReason};
 use common::model::Backend;
 use common::rollout::{Decode, rollouts_per_instance};
@@ -110,6 +110,22 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         let l = Learner::load(&ckpt, &device).context("--resume")?;
         eprintln!("learner: resumed {} at step {}", ckpt.display(), l.step);
         l
+    } else if let Some(from) = &cfg.init_from {
+        let l = Learner::warm_start(from, cfg.optim.clone(), cfg.seed, &device).context("init_from")?;
+        if l.model.config() != &cfg.model {
+            bail!(
+                "init_from: the policy in {} is {}, but the run's [model] is {}; make them agree",
+                from.display(),
+                serde_json::to_string(l.model.config())?,
+                serde_json::to_string(&cfg.model)?
+            );
+        }
+        eprintln!(
+            "learner: starting from the policy in {} at step {}, with a fresh optimiser",
+            from.display(),
+            l.step
+        );
+        l
     } else {
         Learner::new(&cfg.model, cfg.optim.clone(), cfg.seed, &device)
     };
@@ -207,6 +223,18 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
             step: learner.step,
             kind: "resumed".into(),
             text,
+            ..Default::default()
+        })?;
+    }
+    if !resume && let Some(from) = &cfg.init_from {
+        log.event(&v1::RunEvent {
+            step: learner.step,
+            kind: "initialised".into(),
+            text: format!(
+                "starts from the policy in {} at step {}, with a fresh optimiser",
+                from.display(),
+                learner.step
+            ),
             ..Default::default()
         })?;
     }
