@@ -37,6 +37,11 @@ pub struct LocalTrain {
     /// Continue from the checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
+    /// Start from the policy in DIR (a shipped checkpoints/CLASS, `learner
+    /// export` output or a checkpoint): its weights, configuration and step,
+    /// with a fresh Adam at --lr.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["resume", "model"])]
+    pub init_from: Option<PathBuf>,
     /// Steps between checkpoints.
     #[arg(long, default_value_t = 50)]
     pub checkpoint_every: u64,
@@ -53,6 +58,18 @@ pub fn run(t: &LocalTrain) -> Result<()> {
     let mut learner = if t.resume {
         let l = Learner::load(&t.out, &device).with_context(|| "--resume")?;
         eprintln!("resumed {} at step {}", t.out.display(), l.step);
+        l
+    } else if let Some(from) = &t.init_from {
+        let optim = OptimConfig {
+            lr: t.lr,
+            ..OptimConfig::default()
+        };
+        let l = Learner::warm_start(from, optim, t.seed, &device).with_context(|| "--init-from")?;
+        eprintln!(
+            "starting from the policy in {} at step {}, with a fresh optimiser",
+            from.display(),
+            l.step
+        );
         l
     } else {
         let cfg: PolicyConfig = match &t.model {

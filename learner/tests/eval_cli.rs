@@ -184,6 +184,40 @@ fn train_then_eval_with_the_model_solver() {
         "{}",
         text(&o)
     );
+    // An exported policy starts another run at its step, with a fresh optimiser.
+    let (exported, warm) = (dir.path().join("exported"), dir.path().join("warm"));
+    let o = learner(&["export", "--checkpoint", p(&ckpt), "--out", p(&exported)]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = learner(&[
+        "train",
+        "--problem",
+        "pdp10-cluster",
+        "--steps",
+        "1",
+        "--batch-size",
+        "8",
+        "--init-from",
+        p(&exported),
+        "--out",
+        p(&warm),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("starting from the policy") && text(&o).contains("(step 5)"),
+        "{}",
+        text(&o)
+    );
+    let o = learner(&[
+        "train",
+        "--problem",
+        "pdp10-cluster",
+        "--init-from",
+        p(&exported),
+        "--resume",
+        "--out",
+        p(&warm),
+    ]);
+    assert!(!o.status.success() && text(&o).contains("--resume"), "{}", text(&o));
     let data = data_dir().join("pdp10-cluster-v.jsonl");
     let insts = common::data::read_instances(&data).unwrap().items;
     for decode in [
