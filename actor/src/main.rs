@@ -1,5 +1,11 @@
 //! `actor`: generates POMO trajectories for a learner.
 
+/// mimalloc rather than glibc's malloc, as in the learner: buffers freed
+/// each batch are reused instead of going back to the OS (`learner bench
+/// --what rollout`, the decoder this actor runs: pdp80 58 -> 63 rollouts/s).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use anyhow::Result;
 use clap::Parser;
 use std::sync::Arc;
