@@ -119,18 +119,6 @@ fn fused_log_softmax_matches_the_composed_one_clipped_or_not() {
     }
 }
 
-/// The composed glimpse weights: both tables' rows gathered and added, then
-/// the masked softmax (what `decoder::glimpse_weights` runs off flex).
-fn composed_glimpse(ta: Tensor<2>, tb: Tensor<2>, a: &[i64], b: &[i64], feasible: Tensor<3>) -> Tensor<4> {
-    let [batch, q, n] = feasible.dims();
-    let heads = ta.dims()[1] / n;
-    let rows = |r: &[i64]| Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(r.to_vec(), [r.len()]), &device());
-    let scores = (ta.select(0, rows(a)) + tb.select(0, rows(b)))
-        .reshape([batch, q, heads, n])
-        .swap_dims(1, 2);
-    composed::masked_softmax(scores, feasible.reshape([batch, 1, q, n]), 3)
-}
-
 #[test]
 fn fused_glimpse_weights_match_the_composed_ones_and_survive_underflow() {
     let mut rng = Pcg64::seed(9);
@@ -154,13 +142,14 @@ fn fused_glimpse_weights_match_the_composed_ones_and_survive_underflow() {
             };
             let (ta, tb) = (leaf(&ta, ra), leaf(&tb, rb));
             let feasible = Tensor::<3>::from_data(TensorData::new(f.clone(), [batch, q, n]), &d);
-            let p = if fused_op {
-                let rows =
-                    |r: &[i64]| Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(r.to_vec(), [r.len()]), &d);
-                fused::glimpse_weights(ta.clone(), tb.clone(), rows(&a), rows(&b), feasible)
+            let rows =
+                |r: &[i64]| Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(r.to_vec(), [r.len()]), &d);
+            let op = if fused_op {
+                fused::glimpse_weights
             } else {
-                composed_glimpse(ta.clone(), tb.clone(), &a, &b, feasible)
+                composed::glimpse_weights
             };
+            let p = op(ta.clone(), tb.clone(), rows(&a), rows(&b), feasible);
             let w = Tensor::<4>::from_data(TensorData::new(w.clone(), [batch, heads, q, n]), &d);
             let grads = (p.clone() * w).sum().backward();
             let (ga, gb) = (

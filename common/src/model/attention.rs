@@ -114,12 +114,30 @@ pub fn clipped_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, cli
 /// the fused kernels (ndarray, wgpu) run, and what tests hold the kernels to.
 pub mod composed {
     use super::MASKED;
-    use burn::tensor::Tensor;
+    use burn::tensor::{Int, Tensor};
 
     /// Softmax over the allowed entries of `dim`; 0 elsewhere.
     pub fn masked_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
         let (e, sum) = masked_exp(x, allowed, dim);
         e / sum
+    }
+
+    /// The pointer decoders' glimpse weights [B, heads, Q, N]: both tables'
+    /// rows gathered (`ta`, `tb` [rows, heads * N] at `a_rows`, `b_rows` [B * Q]),
+    /// added, and the softmax over the feasible nodes (`feasible` [B, Q, N]).
+    pub fn glimpse_weights(
+        ta: Tensor<2>,
+        tb: Tensor<2>,
+        a_rows: Tensor<1, Int>,
+        b_rows: Tensor<1, Int>,
+        feasible: Tensor<3>,
+    ) -> Tensor<4> {
+        let [b, q, n] = feasible.dims();
+        let heads = ta.dims()[1] / n;
+        let scores = (ta.select(0, a_rows) + tb.select(0, b_rows))
+            .reshape([b, q, heads, n])
+            .swap_dims(1, 2);
+        masked_softmax(scores, feasible.reshape([b, 1, q, n]), 3)
     }
 
     /// Log-softmax over the allowed entries of `dim`; [`MASKED`] elsewhere.

@@ -1,7 +1,7 @@
 //! The Dynamic Dual-Decoder (paper Section 4.3): two pointer decoders and the
 //! gate that mixes them.
 
-use super::attention::{clipped_log_softmax, masked_softmax, merge_heads, split_heads};
+use super::attention::{clipped_log_softmax, merge_heads, split_heads};
 use super::inference::PointerArrays;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -158,12 +158,7 @@ fn glimpse_weights(
     if super::fused::available(&feasible.device()) {
         return super::fused::glimpse_weights(ta, tb, a_rows, b_rows, feasible);
     }
-    let [b, q, n] = feasible.dims();
-    let heads = ta.dims()[1] / n;
-    let scores = (ta.select(0, a_rows) + tb.select(0, b_rows))
-        .reshape([b, q, heads, n])
-        .swap_dims(1, 2);
-    masked_softmax(scores, feasible.reshape([b, 1, q, n]), 3)
+    super::attention::composed::glimpse_weights(ta, tb, a_rows, b_rows, feasible)
 }
 
 /// The gate (paper Section 4.3): an MLP over [h_last, mean of the current
