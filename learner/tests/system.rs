@@ -235,33 +235,39 @@ fn a_late_joining_actor_gets_the_current_weights_before_its_first_batch() {
     );
 }
 
+/// A synchronous run to step 5 (batch 16, seed 7) with one actor of one
+/// worker, whose batches therefore fill the steps in a fixed order; returns
+/// the learner's output.
+fn synchronous_run(dir: &Path, run: &str, extra: &[&str]) -> String {
+    let mut args = vec![
+        "--max-steps",
+        "5",
+        "--max-staleness",
+        "0",
+        "--batch-size",
+        "16",
+        "--actor-batch",
+        "16",
+        "--seed",
+        "7",
+    ];
+    args.extend(extra);
+    let mut l = learner(dir, run, &args);
+    l.wait_for("gRPC on", Duration::from_secs(60));
+    let mut a = actor(&["--run", run, "--workers", "1", "--id", "0"]);
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "learner failed:\n{text}");
+    let _ = a.finish(Duration::from_secs(20));
+    text
+}
+
 #[test]
 fn synchronous_training_matches_the_single_process_trainer() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let run = format!("t-sync-{}", std::process::id());
     let steps = 5;
-    let mut l = learner(
-        dir.path(),
-        &run,
-        &[
-            "--max-steps",
-            "5",
-            "--max-staleness",
-            "0",
-            "--batch-size",
-            "16",
-            "--actor-batch",
-            "16",
-            "--seed",
-            "7",
-        ],
-    );
-    l.wait_for("gRPC on", Duration::from_secs(60));
-    let mut a = actor(&["--run", &run, "--workers", "1", "--id", "0"]);
-    let (ok, text) = l.finish(Duration::from_secs(240));
-    assert!(ok, "learner failed:\n{text}");
-    let _ = a.finish(Duration::from_secs(20));
+    synchronous_run(dir.path(), &run, &[]);
     let system: Vec<f64> = metrics(dir.path())
         .iter()
         .map(|r| r["loss"].as_f64().unwrap())
@@ -527,29 +533,7 @@ fn a_run_started_from_an_exported_policy_continues_its_steps_with_a_fresh_optimi
 
     let run = format!("t-init-{}", std::process::id());
     let policy_arg = policy.to_str().unwrap();
-    let mut l = learner(
-        &log,
-        &run,
-        &[
-            "--init-from",
-            policy_arg,
-            "--max-steps",
-            "5",
-            "--max-staleness",
-            "0",
-            "--batch-size",
-            "16",
-            "--actor-batch",
-            "16",
-            "--seed",
-            "7",
-        ],
-    );
-    l.wait_for("gRPC on", Duration::from_secs(60));
-    let mut a = actor(&["--run", &run, "--workers", "1", "--id", "0"]);
-    let (ok, text) = l.finish(Duration::from_secs(240));
-    assert!(ok, "learner failed:\n{text}");
-    let _ = a.finish(Duration::from_secs(20));
+    let text = synchronous_run(&log, &run, &["--init-from", policy_arg]);
     assert!(text.contains("starting from the policy in"), "{text}");
     let m = metrics(&log);
     let steps: Vec<u64> = m.iter().map(|r| r["step"].as_u64().unwrap()).collect();
