@@ -12,8 +12,8 @@
 //! Instances are uniform, as the reference's. The figure is the median over
 //! repeated runs after one warm-up.
 
-use anyhow::{Result, bail};
-use common::model::{Backend, PolicyConfig};
+use anyhow::{Context, Result, bail};
+use common::model::{Backend, PolicyConfig, Variant};
 use common::rng::Pcg64;
 use common::rollout::{Decode, rollout};
 use common::train::{Learner, OptimConfig};
@@ -48,9 +48,15 @@ pub struct BenchOptions {
     /// `--seconds 0 --min-runs 1` for a peak-memory figure of one step.
     #[arg(long, default_value_t = 3)]
     pub min_runs: usize,
-    /// Encoder layers (the default model has 6).
-    #[arg(long, default_value_t = 6)]
-    pub layers: usize,
+    /// Encoder layers (the default model has 6; overrides --model's n_layers).
+    #[arg(long)]
+    pub layers: Option<usize>,
+    /// Policy configuration as JSON, as `learner train --model` takes it (fields
+    /// of PolicyConfig; missing ones take the defaults). `{"variant": "pomo"}`
+    /// runs the plain POMO network (one global-attention branch per layer, one
+    /// decoder), the architecture of the PyTorch reference script.
+    #[arg(long, value_name = "JSON")]
+    pub model: Option<String>,
     /// `train`: the learner's teacher-forced pass runs over chunks of
     /// instances of at most about this many [query, node] elements (the
     /// training config's `optim.chunk_elements`); it bounds the learner's memory.
@@ -64,6 +70,8 @@ pub struct BenchResult {
     pub problem: String,
     pub batch: usize,
     pub layers: usize,
+    /// The network (`PolicyConfig::variant`): caadrl unless --model said otherwise.
+    pub variant: Variant,
     /// Tours per instance, for `sample`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub samples: Option<usize>,
@@ -85,10 +93,14 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
         bail!("--batch must be at least 1");
     }
     let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
-    let cfg = PolicyConfig {
-        n_layers: o.layers,
-        ..PolicyConfig::default()
+    let mut cfg: PolicyConfig = match &o.model {
+        Some(json) => serde_json::from_str(json).context("--model: not a policy configuration")?,
+        None => PolicyConfig::default(),
     };
+    if let Some(layers) = o.layers {
+        cfg.n_layers = layers;
+    }
+    cfg.validate().map_err(anyhow::Error::msg).context("--model/--layers")?;
     if o.samples == 0 {
         bail!("--samples must be at least 1");
     }
@@ -147,7 +159,8 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
         },
         problem: format!("pdp{m}"),
         batch: o.batch,
-        layers: o.layers,
+        layers: cfg.n_layers,
+        variant: cfg.variant,
         samples: (o.what == What::Sample).then_some(o.samples),
         runs: times.len(),
         instances_per_s: o.batch as f64 / med,

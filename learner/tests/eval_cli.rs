@@ -417,3 +417,42 @@ fn eval_plots_every_route_and_an_f16_export_decodes_alike() {
         assert_eq!(svg.matches("marker-mid").count(), 11, "10 customers and the way back");
     }
 }
+
+/// `learner bench`'s last line is the JSON object the PyTorch reference prints,
+/// and it names the network measured: --model picks it, a bad one is refused by name.
+#[test]
+fn bench_prints_its_json_line_for_the_network_asked_for() {
+    let last_json = |o: &Output| -> serde_json::Value {
+        assert!(o.status.success(), "{}", text(o));
+        let out = String::from_utf8_lossy(&o.stdout).to_string();
+        serde_json::from_str(out.lines().last().unwrap()).unwrap()
+    };
+    let quick = [
+        "bench",
+        "--problem",
+        "pdp6",
+        "--batch",
+        "4",
+        "--seconds",
+        "0",
+        "--min-runs",
+        "1",
+    ];
+    let caadrl = last_json(&learner(&[&quick[..], &["--what", "greedy", "--layers", "1"]].concat()));
+    assert_eq!(caadrl["variant"], "caadrl");
+    assert_eq!(caadrl["layers"], 1);
+    assert_eq!(caadrl["what"], "greedy");
+    assert!(caadrl["instances_per_s"].as_f64().unwrap() > 0.0, "{caadrl}");
+    let pomo = r#"{"variant": "pomo", "n_layers": 2}"#;
+    let plain = last_json(&learner(&[&quick[..], &["--what", "train", "--model", pomo]].concat()));
+    assert_eq!(plain["variant"], "pomo");
+    assert_eq!(plain["layers"], 2, "--model's n_layers holds without --layers");
+    assert_eq!(plain["batch"], 4);
+    let bad = learner(&[&quick[..], &["--model", r#"{"variant": "transformer"}"#]].concat());
+    assert!(!bad.status.success());
+    assert!(
+        text(&bad).contains("--model") && text(&bad).contains("variant"),
+        "{}",
+        text(&bad)
+    );
+}
