@@ -1,10 +1,12 @@
 //! `actor`: generates POMO trajectories for a learner.
 
-/// mimalloc rather than glibc's malloc, as in the learner: buffers freed
-/// each batch are reused instead of going back to the OS (`learner bench
-/// --what rollout`, the decoder this actor runs: pdp80 58 -> 63 rollouts/s).
+/// mimalloc rather than glibc's malloc: the tensors of tens to hundreds of
+/// MB that every step allocates went to mmap and back to the OS, so every
+/// step paid page faults, page zeroing and TLB shootdowns (measured: pdp80
+/// training 14.0 -> 15.0 instances/s, pdp80 rollouts 58 -> 63); `main` also
+/// turns mimalloc's purging off (see `common::allocator`).
 #[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static GLOBAL: common::allocator::MiMalloc = common::allocator::MiMalloc;
 
 use anyhow::Result;
 use clap::Parser;
@@ -31,6 +33,7 @@ struct Cli {
 }
 
 fn main() -> Result<()> {
+    common::allocator::keep_freed_memory();
     let cli = Cli::parse();
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

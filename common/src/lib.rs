@@ -10,6 +10,7 @@
 
 pub mod actor;
 pub mod actor_batch;
+pub mod allocator;
 pub mod data;
 pub mod generator;
 pub mod instance;

@@ -1,12 +1,13 @@
 //! `learner`: the training server (`learner --port 50051`, actors join it)
 //! and the evaluation, data and benchmark commands.
 
-/// mimalloc rather than glibc's malloc: the learner's tensors of tens to
-/// hundreds of MB each step went to mmap and back to the OS, so every step
-/// paid page faults, page zeroing and TLB shootdowns (measured: pdp80
-/// training 14.0 -> 15.0 instances/s, pdp80 rollouts 58 -> 63; pdp20 unchanged).
+/// mimalloc rather than glibc's malloc: the tensors of tens to hundreds of
+/// MB that every step allocates went to mmap and back to the OS, so every
+/// step paid page faults, page zeroing and TLB shootdowns (measured: pdp80
+/// training 14.0 -> 15.0 instances/s, pdp80 rollouts 58 -> 63); `main` also
+/// turns mimalloc's purging off (see `common::allocator`).
 #[global_allocator]
-static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+static GLOBAL: common::allocator::MiMalloc = common::allocator::MiMalloc;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -167,6 +168,7 @@ enum Command {
 }
 
 fn main() -> Result<()> {
+    common::allocator::keep_freed_memory();
     let cli = Cli::parse();
     let Some(command) = cli.command else {
         return serve(&cli.serve);
