@@ -247,33 +247,34 @@ impl Policy {
         let other = |k: usize| other_cluster(cluster(k));
         let lp_inter = inter.log_probs(inter_cache, last_rows.clone(), rows(&cluster, 3), feasible.clone());
         let z = gate.logit(gate_cache, b, qn, last_rows, rows(&cluster, 3), rows(&other, 3));
-        // log p_stay and log (1 - p_stay) straight from the logit: finite even
-        // where the sigmoid rounds to 0 or 1.
-        let log_stay = softplus(z.clone().neg(), 1.0).neg();
-        let log_switch = softplus(z.clone(), 1.0).neg();
         let log_probs = match self.config.mixture {
             Mixture::Restricted => {
-                // Disjoint selectors over the nodes: the depot keeps P_intra;
-                // customers of the current cluster take p_stay P_intra; those of
-                // the other cluster take (1 - p_stay) P_inter. Every feasible
-                // customer is in exactly one of the two clusters, so the
-                // restriction never empties the feasible set and the code's
-                // fallback for an all-zero row cannot trigger in log space.
-                let stay: Vec<f32> = (0..b * qn * m)
-                    .map(|k| {
-                        let (query, node) = (k / m, k % m);
-                        (node != 0 && cluster_of(node, n) == cluster(query)) as u8 as f32
-                    })
-                    .collect();
-                let stay = Tensor::<3>::from_data(TensorData::new(stay, [b, qn, m]), &device);
-                let depot_col: Vec<f32> = (0..m).map(|j| (j == 0) as u8 as f32).collect();
-                let depot_col = Tensor::<3>::from_data(TensorData::new(depot_col, [1, 1, m]), &device);
-                let switch = stay.clone().neg().add_scalar(1.0) - depot_col.clone();
-                let combined =
-                    stay * (lp_intra.clone() + log_stay) + switch * (lp_inter + log_switch) + depot_col * lp_intra;
+                // The code's disjoint selectors over the nodes: the depot keeps
+                // P_intra, the current cluster's customers take p_stay P_intra,
+                // the other cluster's (1 - p_stay) P_inter; then the log-softmax
+                // over the feasible nodes. No decided step has the depot feasible
+                // (it only closes the tour), so every feasible node is a customer
+                // and log p_stay is added to all of them but the other cluster's.
+                // A row's constant drops out of the log-softmax and
+                // log(1 - p_stay) - log p_stay = -z, so this is
+                //   log_softmax(stay (lp_intra + log p_stay) + switch (lp_inter + log(1 - p_stay)))
+                //     = log_softmax(lp_intra + switch (lp_inter - lp_intra - z)),
+                // three element-wise passes instead of nine, forward and backward.
+                debug_assert!(
+                    q.infeasible.iter().step_by(m).all(|&x| x),
+                    "the depot is never feasible"
+                );
+                let switch = switch_nodes(b, qn, &q.last, n, &device);
+                let combined = lp_intra.clone() + (lp_inter - lp_intra - z.clone()) * switch;
                 masked_log_softmax(combined, feasible, 2)
             }
-            Mixture::Plain => log_add_exp(lp_intra + log_stay, lp_inter + log_switch),
+            Mixture::Plain => {
+                // log p_stay and log (1 - p_stay) straight from the logit: finite
+                // even where the sigmoid rounds to 0 or 1.
+                let log_stay = softplus(z.clone().neg(), 1.0).neg();
+                let log_switch = softplus(z.clone(), 1.0).neg();
+                log_add_exp(lp_intra + log_stay, lp_inter + log_switch)
+            }
         };
         PolicyOutput {
             log_probs,
@@ -297,6 +298,26 @@ fn cluster_of(node: usize, n_pairs: usize) -> usize {
 /// The other customer cluster: pickups when at the depot, else the opposite one.
 fn other_cluster(cluster: usize) -> usize {
     if cluster == 0 { 1 } else { 3 - cluster }
+}
+
+/// [B, Q, N]: the restricted mixture's switch selector, 1 at the customers
+/// outside the cluster of each query's current node (`last` [B * Q]): the
+/// other customer cluster, or every customer while at the depot.
+fn switch_nodes(b: usize, q: usize, last: &[usize], n_pairs: usize, device: &Device) -> Tensor<3> {
+    let m = 2 * n_pairs + 1;
+    // One row per cluster of the current node (depot, pickups, deliveries).
+    let rows: Vec<Vec<f32>> = (0..3)
+        .map(|c| {
+            (0..m)
+                .map(|j| (j != 0 && cluster_of(j, n_pairs) != c) as u8 as f32)
+                .collect()
+        })
+        .collect();
+    let mut v = Vec::with_capacity(b * q * m);
+    for &l in last {
+        v.extend_from_slice(&rows[cluster_of(l, n_pairs)]);
+    }
+    Tensor::<3>::from_data(TensorData::new(v, [b, q, m]), device)
 }
 
 /// log(exp(a) + exp(b)), stably: max(a, b) + log(1 + exp(-|a - b|)).
