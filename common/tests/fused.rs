@@ -69,53 +69,58 @@ fn the_fused_kernels_run_on_flex_with_and_without_autodiff() {
 #[test]
 fn fused_masked_softmax_matches_the_composed_one_with_broadcast_masks() {
     let mut rng = Pcg64::seed(7);
-    let dims = [2, 3, 4, 9];
-    // The decoder's mask ([B, 1, Q, N]) and the encoder's ([1, 1, N, N]-like) broadcasts.
-    for mask_dims in [[2, 1, 4, 9], [1, 1, 4, 9], [2, 3, 4, 9]] {
-        let x = random(dims, 6.0, &mut rng);
-        let w = random(dims, 1.0, &mut rng);
-        let a = mask(mask_dims, &mut rng);
-        let allowed = || Tensor::<4>::from_data(TensorData::new(a.clone(), mask_dims), &device());
-        let (y, gx) = output_and_grad(&x, dims, &w, &|x| masked_softmax(x, allowed(), 3));
-        let (y0, gx0) = output_and_grad(&x, dims, &w, &|x| composed::masked_softmax(x, allowed(), 3));
-        assert_close(&y, &y0, 1e-5, "softmax");
-        assert_close(&gx, &gx0, 1e-5, "softmax gradient");
-        assert!(
-            y.contains(&0.0) && gx.iter().any(|&v| v != 0.0),
-            "masked zeros and live gradients"
-        );
+    // Tiny rows, and a pdp20 encoder's [B, heads, N, N].
+    for dims in [[2, 3, 4, 9], [3, 8, 21, 21]] {
+        let [b, _, q, n] = dims;
+        // The decoder's mask ([B, 1, Q, N]) and the encoder's ([1, 1, N, N]-like) broadcasts.
+        for mask_dims in [[b, 1, q, n], [1, 1, q, n], dims] {
+            let x = random(dims, 6.0, &mut rng);
+            let w = random(dims, 1.0, &mut rng);
+            let a = mask(mask_dims, &mut rng);
+            let allowed = || Tensor::<4>::from_data(TensorData::new(a.clone(), mask_dims), &device());
+            let (y, gx) = output_and_grad(&x, dims, &w, &|x| masked_softmax(x, allowed(), 3));
+            let (y0, gx0) = output_and_grad(&x, dims, &w, &|x| composed::masked_softmax(x, allowed(), 3));
+            assert_close(&y, &y0, 1e-5, "softmax");
+            assert_close(&gx, &gx0, 1e-5, "softmax gradient");
+            assert!(
+                y.contains(&0.0) && gx.iter().any(|&v| v != 0.0),
+                "masked zeros and live gradients"
+            );
+        }
     }
 }
 
 #[test]
 fn fused_log_softmax_matches_the_composed_one_clipped_or_not() {
     let mut rng = Pcg64::seed(8);
-    let dims = [3, 1, 5, 11];
-    for clip in [0.0, 10.0] {
-        let x = random(dims, 3.0, &mut rng);
-        let w = random(dims, 1.0, &mut rng);
-        let a = mask(dims, &mut rng);
-        let allowed = || Tensor::<4>::from_data(TensorData::new(a.clone(), dims), &device());
-        let fused_op = |x: Tensor<4>| {
-            if clip > 0.0 {
-                clipped_log_softmax(x, allowed(), clip)
-            } else {
-                masked_log_softmax(x, allowed(), 3)
-            }
-        };
-        let composed_op = |x: Tensor<4>| {
-            let z = if clip > 0.0 { x.tanh().mul_scalar(clip) } else { x };
-            composed::masked_log_softmax(z, allowed(), 3)
-        };
-        let (l, gx) = output_and_grad(&x, dims, &w, &fused_op);
-        let (l0, gx0) = output_and_grad(&x, dims, &w, &composed_op);
-        assert_close(&l, &l0, 1e-5, &format!("log-softmax (clip {clip})"));
-        assert_close(&gx, &gx0, 1e-4, &format!("log-softmax gradient (clip {clip})"));
-        let masked = a.iter().filter(|&&v| v == 0.0).count();
-        assert!(
-            masked > 0 && gx.iter().filter(|&&g| g == 0.0).count() >= masked,
-            "no gradient where masked"
-        );
+    // Short rows, the decoder's pdp80 rows, and rows of thousands of nodes.
+    for dims in [[3, 1, 5, 11], [2, 4, 40, 81], [1, 1, 3, 2100]] {
+        for clip in [0.0, 10.0] {
+            let x = random(dims, 3.0, &mut rng);
+            let w = random(dims, 1.0, &mut rng);
+            let a = mask(dims, &mut rng);
+            let allowed = || Tensor::<4>::from_data(TensorData::new(a.clone(), dims), &device());
+            let fused_op = |x: Tensor<4>| {
+                if clip > 0.0 {
+                    clipped_log_softmax(x, allowed(), clip)
+                } else {
+                    masked_log_softmax(x, allowed(), 3)
+                }
+            };
+            let composed_op = |x: Tensor<4>| {
+                let z = if clip > 0.0 { x.tanh().mul_scalar(clip) } else { x };
+                composed::masked_log_softmax(z, allowed(), 3)
+            };
+            let (l, gx) = output_and_grad(&x, dims, &w, &fused_op);
+            let (l0, gx0) = output_and_grad(&x, dims, &w, &composed_op);
+            assert_close(&l, &l0, 1e-5, &format!("log-softmax (clip {clip})"));
+            assert_close(&gx, &gx0, 1e-4, &format!("log-softmax gradient (clip {clip})"));
+            let masked = a.iter().filter(|&&v| v == 0.0).count();
+            assert!(
+                masked > 0 && gx.iter().filter(|&&g| g == 0.0).count() >= masked,
+                "no gradient where masked"
+            );
+        }
     }
 }
 
