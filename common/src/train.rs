@@ -21,8 +21,16 @@ pub use local::train_single_process;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct OptimConfig {
-    /// Adam learning rate (paper: 1e-4).
+    /// Adam learning rate (paper: 1e-4), before any milestone.
     pub lr: f64,
+    /// Learner steps at which the rate is multiplied by `lr_gamma` (POMO's
+    /// step schedule, `MultiStepLR`): the update from step s uses
+    /// `lr * lr_gamma^k`, k the number of milestones <= s. Empty: constant.
+    /// The rate follows from the step alone, so a resumed run continues the
+    /// schedule where it stopped.
+    pub lr_milestones: Vec<u64>,
+    /// The factor applied at each milestone (POMO: 0.1).
+    pub lr_gamma: f64,
     /// Clip the global gradient norm to this value (off by default).
     pub grad_clip_norm: Option<f32>,
     /// Weight trajectories from older weights by min(1, pi/mu) (detached).
@@ -40,10 +48,40 @@ impl Default for OptimConfig {
     fn default() -> Self {
         OptimConfig {
             lr: 1e-4,
+            lr_milestones: Vec::new(),
+            lr_gamma: 0.1,
             grad_clip_norm: None,
             importance_weight: true,
             chunk_elements: 1_000_000,
         }
+    }
+}
+
+impl OptimConfig {
+    /// The learning rate of the update that starts at learner step `step`.
+    pub fn lr_at(&self, step: u64) -> f64 {
+        let passed = self.lr_milestones.iter().filter(|&&m| m <= step).count();
+        self.lr * self.lr_gamma.powi(passed as i32)
+    }
+
+    /// Refuses a schedule that cannot train, naming the field.
+    pub fn check(&self) -> Result<(), String> {
+        if self.lr <= 0.0 || !self.lr.is_finite() {
+            return Err(format!("optim.lr must be a positive number, not {}", self.lr));
+        }
+        if self.lr_gamma <= 0.0 || !self.lr_gamma.is_finite() {
+            return Err(format!(
+                "optim.lr_gamma must be a positive number, not {}",
+                self.lr_gamma
+            ));
+        }
+        if self.lr_milestones.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(format!(
+                "optim.lr_milestones must be increasing steps, not {:?}",
+                self.lr_milestones
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -295,7 +333,9 @@ impl Learner {
 
     /// Adam on the batch's gradients; returns its loss and weight sum.
     fn apply(&mut self, g: BatchGradients) -> (f64, f64) {
-        self.model = self.optim.step(self.config.lr, self.model.clone(), g.grads);
+        self.model = self
+            .optim
+            .step(self.config.lr_at(self.step), self.model.clone(), g.grads);
         (g.loss, g.weight_sum)
     }
 

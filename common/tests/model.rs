@@ -600,3 +600,69 @@ fn rollouts_do_not_depend_on_the_thread_count() {
         }
     }
 }
+
+/// The step schedule sets the rate of each update from the learner's step:
+/// over three steps, lr 1e-3 with milestones [0, 2] and gamma 0.1 takes the
+/// steps of a constant 1e-4, then 1e-5, and differs from a constant 1e-3.
+#[test]
+fn the_learning_rate_schedule_sets_each_steps_rate() {
+    let insts = instances(4, Distribution::Uniform, 31, 3);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let optim = |lr: f64, lr_milestones: Vec<u64>| OptimConfig {
+        lr,
+        lr_milestones,
+        lr_gamma: 0.1,
+        ..OptimConfig::default()
+    };
+    let scheduled = optim(1e-3, vec![0, 2]);
+    for (step, want) in [(0, 1e-4), (1, 1e-4), (2, 1e-5), (9, 1e-5)] {
+        let got = scheduled.lr_at(step);
+        assert!((got - want).abs() < 1e-9 * want, "step {step}: lr {got}, not {want}");
+    }
+    // Learners that take the same trajectories and differ only in how they get their rates.
+    let mut learners = [
+        Learner::new(&cfg, scheduled, 3, &device()),
+        Learner::new(&cfg, optim(1e-3, vec![]), 3, &device()),
+        Learner::new(&cfg, optim(1e-4, vec![]), 3, &device()),
+    ];
+    let batch = rollout(
+        &learners[0].inference_model(),
+        &refs,
+        &[0; 3],
+        Decode::Sample(4),
+        &mut Pcg64::seed(4),
+    );
+    let traj = Trajectories::from_rollouts(refs.clone(), &batch);
+    let log_probs = |l: &Learner| -> Vec<f32> { l.trajectory_log_probs(&traj).into_data().try_into_vec().unwrap() };
+    let gap = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+    for step in 0..3 {
+        if step == 2 {
+            // From the second milestone on, the constant-1e-4 learner takes 1e-5 too.
+            learners[2].config.lr = 1e-5;
+        }
+        for l in &mut learners {
+            l.train_step(&traj);
+        }
+        let [s, big, small] = &learners;
+        let (s, big, small) = (log_probs(s), log_probs(big), log_probs(small));
+        assert!(
+            gap(&s, &small) < 1e-6,
+            "step {step}: scheduled and the rate it names differ by {}",
+            gap(&s, &small)
+        );
+        assert!(gap(&s, &big) > 1e-4, "step {step}: the schedule made no difference");
+    }
+    // A schedule that cannot train is refused by name.
+    assert!(
+        optim(1e-4, vec![5, 5])
+            .check()
+            .unwrap_err()
+            .contains("optim.lr_milestones")
+    );
+    let zero = OptimConfig {
+        lr_gamma: 0.0,
+        ..OptimConfig::default()
+    };
+    assert!(zero.check().unwrap_err().contains("optim.lr_gamma"));
+}

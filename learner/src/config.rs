@@ -322,9 +322,7 @@ impl ServeConfig {
                 common::transport::ipc::MAX_LOCAL_ACTORS
             );
         }
-        if self.optim.lr <= 0.0 || !self.optim.lr.is_finite() {
-            bail!("optim.lr must be a positive number, not {}", self.optim.lr);
-        }
+        self.optim.check().map_err(anyhow::Error::msg)?;
         if self.max_time.is_some_and(|t| t <= 0.0 || t.is_nan()) {
             bail!("max_time must be a positive number of seconds");
         }
@@ -419,6 +417,9 @@ mod tests {
         std::fs::write(&path, "batch_sise = 64\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("batch_sise"), "{e}");
+        std::fs::write(&path, "[optim]\nlr_milestones = [500, 300]\n").unwrap();
+        let e = format!("{:#}", args.resolve().unwrap_err());
+        assert!(e.contains("optim.lr_milestones"), "{e}");
         std::fs::write(&path, "problem = \"pdp7-cluster\"\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("pdp7"), "{e}");

@@ -25,6 +25,13 @@ pub struct LocalTrain {
     /// Adam learning rate.
     #[arg(long, default_value_t = 1e-4)]
     pub lr: f64,
+    /// Steps from which the rate is multiplied by --lr-gamma, comma-separated
+    /// (POMO's step schedule), e.g. `--lr-milestones 4000,8000`.
+    #[arg(long, value_name = "STEPS", value_delimiter = ',')]
+    pub lr_milestones: Vec<u64>,
+    /// The factor applied at each of --lr-milestones.
+    #[arg(long, default_value_t = 0.1)]
+    pub lr_gamma: f64,
     /// Policy configuration as JSON (fields of PolicyConfig; missing ones take the paper's defaults).
     #[arg(long, value_name = "JSON")]
     pub model: Option<String>,
@@ -54,16 +61,26 @@ pub fn run(t: &LocalTrain) -> Result<()> {
     if t.batch_size == 0 {
         bail!("--batch-size must be at least 1");
     }
+    let optim = OptimConfig {
+        lr: t.lr,
+        lr_milestones: t.lr_milestones.clone(),
+        lr_gamma: t.lr_gamma,
+        ..OptimConfig::default()
+    };
+    optim
+        .check()
+        .map_err(|e| anyhow::anyhow!(e.replace("optim.lr_", "--lr-").replace("optim.lr", "--lr")))?;
     let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
     let mut learner = if t.resume {
-        let l = Learner::load(&t.out, &device).with_context(|| "--resume")?;
+        let mut l = Learner::load(&t.out, &device).with_context(|| "--resume")?;
         eprintln!("resumed {} at step {}", t.out.display(), l.step);
+        // The checkpoint keeps its rate; a schedule given now applies from here on.
+        if !t.lr_milestones.is_empty() {
+            l.config.lr_milestones = optim.lr_milestones.clone();
+            l.config.lr_gamma = optim.lr_gamma;
+        }
         l
     } else if let Some(from) = &t.init_from {
-        let optim = OptimConfig {
-            lr: t.lr,
-            ..OptimConfig::default()
-        };
         let l = Learner::warm_start(from, optim, t.seed, &device).with_context(|| "--init-from")?;
         eprintln!(
             "starting from the policy in {} at step {}, with a fresh optimiser",
@@ -77,10 +94,6 @@ pub fn run(t: &LocalTrain) -> Result<()> {
             None => PolicyConfig::default(),
         };
         cfg.validate().map_err(anyhow::Error::msg).context("--model")?;
-        let optim = OptimConfig {
-            lr: t.lr,
-            ..OptimConfig::default()
-        };
         Learner::new(&cfg, optim, t.seed, &device)
     };
     // On a terminal a live bar; otherwise (logs, CI) one line per checkpoint.

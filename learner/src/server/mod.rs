@@ -129,7 +129,11 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     } else {
         Learner::new(&cfg.model, cfg.optim.clone(), cfg.seed, &device)
     };
+    // The schedule is the configuration's, also on resume (the checkpoint
+    // keeps the rest of the optimiser settings it was trained with).
     learner.config.lr = cfg.optim.lr;
+    learner.config.lr_milestones = cfg.optim.lr_milestones.clone();
+    learner.config.lr_gamma = cfg.optim.lr_gamma;
     std::fs::write(log_dir.join("run.toml"), toml::to_string(cfg)?)?;
     let validation = match &cfg.validate {
         Some(v) => Some(Validation::read(v)?),
