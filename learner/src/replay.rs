@@ -106,9 +106,14 @@ pub fn summary(paths: &[PathBuf], r: &Recovered, seconds: f64) -> String {
         let _ = writeln!(s, "truncated  read up to the last complete chunk: {t}");
     }
     if let Ok(c) = config_of(r) {
+        let schedule = if c.optim.lr_milestones.is_empty() {
+            String::new()
+        } else {
+            format!(" (x {} from steps {:?})", c.optim.lr_gamma, c.optim.lr_milestones)
+        };
         let _ = writeln!(
             s,
-            "run        `{}`: {}, batch {}, max staleness {}, seed {}, lr {}",
+            "run        `{}`: {}, batch {}, max staleness {}, seed {}, lr {}{schedule}",
             c.run, c.problem, c.batch_size, c.max_staleness, c.seed, c.optim.lr
         );
     }
