@@ -434,4 +434,26 @@ mod tests {
         );
         assert!(e.contains("run name"), "{e}");
     }
+
+    /// `checkpoints/train.sh` hands these files to the learner as they are.
+    #[test]
+    fn every_shipped_training_config_is_accepted() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../checkpoints");
+        let mut schedules = 0;
+        let mut seen = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path().join("train.toml");
+            if !path.exists() {
+                continue;
+            }
+            // Read and checked as the learner does, less the paths (relative
+            // to the repository root, where train.sh runs).
+            let c = read_config(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+            c.model.validate().unwrap();
+            c.optim.check().unwrap();
+            schedules += !c.optim.lr_milestones.is_empty() as usize;
+            seen += 1;
+        }
+        assert_eq!((seen, schedules), (4, 3), "four policies, three with a rate schedule");
+    }
 }
