@@ -22,9 +22,10 @@ pub struct LocalTrain {
     /// Instances per step (paper: 512), each with n POMO rollouts.
     #[arg(long, default_value_t = 64)]
     pub batch_size: usize,
-    /// Adam learning rate.
-    #[arg(long, default_value_t = 1e-4)]
-    pub lr: f64,
+    /// Adam learning rate [default: 1e-4; with --resume, the checkpoint's
+    /// unless given].
+    #[arg(long)]
+    pub lr: Option<f64>,
     /// Steps from which the rate is multiplied by --lr-gamma, comma-separated
     /// (POMO's step schedule), e.g. `--lr-milestones 4000,8000`.
     #[arg(long, value_name = "STEPS", value_delimiter = ',')]
@@ -62,7 +63,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         bail!("--batch-size must be at least 1");
     }
     let optim = OptimConfig {
-        lr: t.lr,
+        lr: t.lr.unwrap_or(OptimConfig::default().lr),
         lr_milestones: t.lr_milestones.clone(),
         lr_gamma: t.lr_gamma,
         ..OptimConfig::default()
@@ -74,7 +75,11 @@ pub fn run(t: &LocalTrain) -> Result<()> {
     let mut learner = if t.resume {
         let mut l = Learner::load(&t.out, &device).with_context(|| "--resume")?;
         eprintln!("resumed {} at step {}", t.out.display(), l.step);
-        // The checkpoint keeps its rate; a schedule given now applies from here on.
+        // The checkpoint keeps its rate unless one is given; a schedule given
+        // now applies from here on.
+        if t.lr.is_some() {
+            l.config.lr = optim.lr;
+        }
         if !t.lr_milestones.is_empty() {
             l.config.lr_milestones = optim.lr_milestones.clone();
             l.config.lr_gamma = optim.lr_gamma;

@@ -177,6 +177,8 @@ fn train_then_eval_with_the_model_solver() {
         "--out",
         p(&ckpt),
         "--resume",
+        "--lr",
+        "0.00003",
     ]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(
@@ -184,6 +186,10 @@ fn train_then_eval_with_the_model_solver() {
         "{}",
         text(&o)
     );
+    // A rate given with --resume replaces the checkpoint's (and is saved with it).
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["optim"]["lr"].as_f64(), Some(0.00003), "{state}");
     // An exported policy starts another run at its step, with a fresh optimiser.
     let (exported, warm) = (dir.path().join("exported"), dir.path().join("warm"));
     let o = learner(&["export", "--checkpoint", p(&ckpt), "--out", p(&exported)]);
