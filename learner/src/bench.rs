@@ -93,8 +93,8 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
         bail!("--batch must be at least 1");
     }
     let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
-    let mut cfg: PolicyConfig = match &o.model {
-        Some(json) => serde_json::from_str(json).context("--model: not a policy configuration")?,
+    let mut cfg = match &o.model {
+        Some(json) => crate::config::model_flag(json)?,
         None => PolicyConfig::default(),
     };
     if let Some(layers) = o.layers {

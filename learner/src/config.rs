@@ -287,13 +287,19 @@ impl ServeArgs {
             c.optim.lr = lr;
         }
         if let Some(json) = &self.model {
-            c.model = serde_json::from_str(json).context("--model: not a policy configuration")?;
+            c.model = model_flag(json)?;
         }
         c.resume |= self.resume;
         c.resume_if_present |= self.resume_if_present;
         c.check()?;
         Ok(c)
     }
+}
+
+/// The policy configuration a `--model JSON` flag gives (PolicyConfig's
+/// fields, missing ones at their defaults); the caller validates it.
+pub fn model_flag(json: &str) -> Result<PolicyConfig> {
+    serde_json::from_str(json).context("--model: not a policy configuration")
 }
 
 fn read_config(path: &Path) -> Result<ServeConfig> {

@@ -94,8 +94,8 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         );
         l
     } else {
-        let cfg: PolicyConfig = match &t.model {
-            Some(json) => serde_json::from_str(json).context("--model: not a policy configuration")?,
+        let cfg = match &t.model {
+            Some(json) => crate::config::model_flag(json)?,
             None => PolicyConfig::default(),
         };
         cfg.validate().map_err(anyhow::Error::msg).context("--model")?;
