@@ -170,3 +170,74 @@ fn fused_glimpse_weights_match_the_composed_ones_and_survive_underflow() {
         assert!(p.contains(&0.0) && ga.iter().any(|&g| g != 0.0) && gb.iter().any(|&g| g != 0.0));
     }
 }
+
+#[test]
+fn the_fused_linear_matches_burns_linear_in_values_and_all_three_gradients() {
+    use burn::module::Param;
+    use burn::nn::LinearConfig;
+    use common::model::dense::linear;
+    let mut rng = Pcg64::seed(11);
+    let d = device();
+    // Rows that gemm tiles unevenly (7 x 5 = 35, not a multiple of its 16 x 6 tiles), and an encoder layer's shape.
+    for (dims, d_out, bias) in [([7, 5, 9], 13, true), ([4, 21, 128], 128, false)] {
+        let [b, s, d_in] = dims;
+        let x: Vec<f32> = random([1, b, s, d_in], 1.0, &mut rng);
+        let w: Vec<f32> = random([1, 1, d_in, d_out], 0.5, &mut rng);
+        let bv: Vec<f32> = random([1, 1, 1, d_out], 0.5, &mut rng);
+        let upstream: Vec<f32> = random([1, b, s, d_out], 1.0, &mut rng);
+        let run = |fused: bool| {
+            let mut layer = LinearConfig::new(d_in, d_out).with_bias(bias).init(&d);
+            layer.weight = Param::from_tensor(Tensor::<2>::from_data(TensorData::new(w.clone(), [d_in, d_out]), &d));
+            if bias {
+                layer.bias = Some(Param::from_tensor(Tensor::<1>::from_data(
+                    TensorData::new(bv.clone(), [d_out]),
+                    &d,
+                )));
+            }
+            let x = Tensor::<3>::from_data(TensorData::new(x.clone(), dims), &d).require_grad();
+            let y = if fused {
+                linear(&layer, x.clone())
+            } else {
+                layer.forward(x.clone())
+            };
+            assert_eq!(y.dims(), [b, s, d_out]);
+            let up = Tensor::<3>::from_data(TensorData::new(upstream.clone(), [b, s, d_out]), &d);
+            let grads = (y.clone() * up).sum().backward();
+            let gw = values(layer.weight.grad(&grads).expect("weight gradient"));
+            let gb = layer
+                .bias
+                .as_ref()
+                .map(|p| values(p.grad(&grads).expect("bias gradient")));
+            (values(y), values(x.grad(&grads).expect("x gradient")), gw, gb)
+        };
+        let (fused, plain) = (run(true), run(false));
+        assert_close(&fused.0, &plain.0, 1e-5, "output");
+        assert_close(&fused.1, &plain.1, 1e-5, "d input");
+        assert_close(&fused.2, &plain.2, 1e-5, "d weight");
+        assert_eq!(fused.3.is_some(), bias);
+        if let (Some(f), Some(p)) = (fused.3, plain.3) {
+            assert_close(&f, &p, 1e-5, "d bias");
+        }
+    }
+}
+
+#[test]
+fn the_fused_product_without_autodiff_gives_burns_matmul() {
+    let mut rng = Pcg64::seed(12);
+    let d = Device::flex();
+    let (m, k, n) = (33, 17, 10);
+    let a = random([1, 1, m, k], 1.0, &mut rng);
+    let b = random([1, 1, k, n], 1.0, &mut rng);
+    let ta = || Tensor::<2>::from_data(TensorData::new(a.clone(), [m, k]), &d);
+    let tb = || Tensor::<2>::from_data(TensorData::new(b.clone(), [k, n]), &d);
+    assert_close(
+        &values(fused::matmul_2d(ta(), tb())),
+        &values(ta().matmul(tb())),
+        1e-5,
+        "product",
+    );
+    // A transposed view as input: values() copies it contiguous first.
+    let at = Tensor::<2>::from_data(TensorData::new(a.clone(), [m, k]), &d).transpose();
+    let want = values(at.clone().matmul(ta()));
+    assert_close(&values(fused::matmul_2d(at, ta())), &want, 1e-5, "product of a view");
+}

@@ -2,6 +2,7 @@
 //! branches *before* one shared output projection (the authors' code), and the
 //! decoder's glimpse takes an additive feasibility mask.
 
+use super::dense::linear;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::softmax;
@@ -40,9 +41,9 @@ impl QkvProjection {
         n_heads: usize,
         bias: Option<Tensor<4>>,
     ) -> Tensor<3> {
-        let q = split_heads(self.wq.forward(queries), n_heads);
-        let k = split_heads(self.wk.forward(keys_values.clone()), n_heads);
-        let v = split_heads(self.wv.forward(keys_values), n_heads);
+        let q = split_heads(linear(&self.wq, queries), n_heads);
+        let k = split_heads(linear(&self.wk, keys_values.clone()), n_heads);
+        let v = split_heads(linear(&self.wv, keys_values), n_heads);
         merge_heads(scaled_dot_product(q, k, v, bias))
     }
 }

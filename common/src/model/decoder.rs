@@ -2,6 +2,7 @@
 //! gate that mixes them.
 
 use super::attention::{clipped_log_softmax, merge_heads, split_heads};
+use super::dense::linear;
 use super::inference::PointerArrays;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -85,10 +86,10 @@ impl PointerDecoder {
             None => Tensor::zeros([b * n, 1], &h.device()),
         };
         PointerCache {
-            qa: self.wq_a.forward(h.clone()),
-            qb: self.wq_b.forward(b_source.clone()),
-            k_t: split_heads(self.wk.forward(h.clone()), heads).swap_dims(2, 3),
-            v: split_heads(self.wv.forward(h.clone()), heads),
+            qa: linear(&self.wq_a, h.clone()),
+            qb: linear(&self.wq_b, b_source.clone()),
+            k_t: split_heads(linear(&self.wk, h.clone()), heads).swap_dims(2, 3),
+            v: split_heads(linear(&self.wv, h.clone()), heads),
             keys_t: keys.reshape([b, n, d]).swap_dims(1, 2),
             key_bias: key_bias.reshape([b, 1, n]),
         }
@@ -197,9 +198,9 @@ impl Gate {
     pub fn precompute(&self, h: &Tensor<3>, clusters: &Tensor<3>) -> GateCache {
         let [b, n, d] = h.dims();
         GateCache {
-            last: self.w_last.forward(h.clone()).reshape([b * n, d]),
-            current: self.w_current.forward(clusters.clone()).reshape([b * 3, d]),
-            other: self.w_other.forward(clusters.clone()).reshape([b * 3, d]),
+            last: linear(&self.w_last, h.clone()).reshape([b * n, d]),
+            current: linear(&self.w_current, clusters.clone()).reshape([b * 3, d]),
+            other: linear(&self.w_other, clusters.clone()).reshape([b * 3, d]),
         }
     }
 
@@ -216,7 +217,7 @@ impl Gate {
         let hidden = cache.last.clone().select(0, last_rows)
             + cache.current.clone().select(0, current_rows)
             + cache.other.clone().select(0, other_rows);
-        self.out.forward(relu(hidden)).reshape([b, q, 1])
+        linear(&self.out, relu(hidden)).reshape([b, q, 1])
     }
 }
 

@@ -3,6 +3,7 @@
 
 use super::attention::QkvProjection;
 use super::config::{Norm, PolicyConfig, Variant};
+use super::dense::linear;
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
@@ -25,7 +26,7 @@ impl FeedForward {
 
     /// [B, S, d] -> [B, S, d]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        self.w2.forward(relu(self.w1.forward(x)))
+        linear(&self.w2, relu(linear(&self.w1, x)))
     }
 }
 
@@ -80,7 +81,7 @@ impl InitialEmbedding {
 
     /// depot [B, 1, f_depot], customers [B, 2n, f_node] -> ([B, 1, d], [B, 2n, d])
     pub fn forward(&self, depot: Tensor<3>, customers: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
-        (self.depot.forward(depot), self.node.forward(customers))
+        (linear(&self.depot, depot), linear(&self.node, customers))
     }
 }
 
@@ -107,9 +108,10 @@ impl DepotCrossAttention {
 
     /// depot [B, 1, d], customers [B, 2n, d] -> depot [B, 1, d]
     pub fn forward(&self, depot: Tensor<3>, customers: Tensor<3>) -> Tensor<3> {
-        let attended = self
-            .combine
-            .forward(self.qkv.attend(depot.clone(), customers, self.n_heads, None));
+        let attended = linear(
+            &self.combine,
+            self.qkv.attend(depot.clone(), customers, self.n_heads, None),
+        );
         let x = depot + attended;
         x.clone() + self.ff.forward(x)
     }
@@ -227,10 +229,10 @@ impl ClusterAwareEncoderLayer {
         if let [to_pickup, to_delivery] = &self.pair[..] {
             let partner = h.clone().select(1, masks.partner.clone());
             fused = fused
-                + to_pickup.forward(partner.clone()) * masks.pickup_rows.clone()
-                + to_delivery.forward(partner) * masks.delivery_rows.clone();
+                + linear(to_pickup, partner.clone()) * masks.pickup_rows.clone()
+                + linear(to_delivery, partner) * masks.delivery_rows.clone();
         }
-        let x = self.norm1.forward(h + self.combine.forward(fused));
+        let x = self.norm1.forward(h + linear(&self.combine, fused));
         self.norm2.forward(x.clone() + self.ff.forward(x))
     }
 }

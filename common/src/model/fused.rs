@@ -1,5 +1,6 @@
 //! Masked softmax and masked (clipped) log-softmax as single operations with
-//! hand-written backward passes, on burn's CPU backend `flex`.
+//! hand-written backward passes, and a leaner matrix product, on burn's CPU
+//! backend `flex`.
 //!
 //! Why: written with burn's primitives, a masked softmax over the allowed
 //! entries is about eight element-wise passes forward and as many again
@@ -26,6 +27,10 @@
 //!   query's own maximum) the row is recomputed from the scores. Backward:
 //!   the softmax's `ds`, summed into the two table rows each query read, in
 //!   the same pass.
+//!
+//! * the 2-D matrix product (see [`FusedOps::matmul_2d`]), for the linear
+//!   layers ([`super::dense`]): burn-flex's own zeroes and copies every output
+//!   before gemm writes it; here gemm writes the output tensor's vector.
 //!
 //! Other backends (ndarray, wgpu) take the composed versions in
 //! [`super::attention`]; `tests/model.rs` checks both give the same values
@@ -80,6 +85,14 @@ pub trait FusedOps: Backend {
         ra: usize,
         rb: usize,
     ) -> FloatTensor<Self>;
+    /// The product `op(a) op(b)` of two 2-D tensors, each used as given or
+    /// transposed (`ta`, `tb`). burn-flex builds each matmul's output with
+    /// `FlexTensor::empty`, which zeroes a byte vector and copies it into an
+    /// aligned buffer: two passes over the output before gemm writes it
+    /// (`perf`: 9 % of a pdp20 training step). This one lets gemm write the
+    /// tensor's vector directly, and its backward is two more such products,
+    /// the transposes being strides. With autodiff only `ta = tb = false`.
+    fn matmul_2d(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self>;
 }
 
 /// Whether `device` runs the fused operations (flex, with or without autodiff).
@@ -119,6 +132,16 @@ pub fn glimpse_weights(
         a_rows.into_dispatch(),
         b_rows.into_dispatch(),
         feasible.into_dispatch(),
+    ))
+}
+
+/// [`FusedOps::matmul_2d`] on tensors (flex devices only: see [`available`]): a [M, K] times b [K, N].
+pub fn matmul_2d(a: Tensor<2>, b: Tensor<2>) -> Tensor<2> {
+    Tensor::from_dispatch(<Dispatch as FusedOps>::matmul_2d(
+        a.into_dispatch(),
+        b.into_dispatch(),
+        false,
+        false,
     ))
 }
 
@@ -271,6 +294,16 @@ impl FusedOps for Flex {
         kernels::glimpse_weights_backward(&p, &g, &a_rows, &b_rows, [heads, queries, n], da, db);
         tensor(out, &[ra + rb, heads * n])
     }
+
+    fn matmul_2d(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self> {
+        let ((ad, a), (bd, b)) = (values(&a), values(&b));
+        let two = |d: &[usize]| -> [usize; 2] {
+            d.try_into()
+                .unwrap_or_else(|_| panic!("matmul_2d takes 2-D tensors, not {d:?}"))
+        };
+        let (c, dims) = kernels::matmul(&a, two(&ad), ta, &b, two(&bd), tb);
+        tensor(c, &dims)
+    }
 }
 
 /// Autodiff: x (and for the glimpse the two tables) are the inputs with a
@@ -410,5 +443,42 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
         _: usize,
     ) -> FloatTensor<Self> {
         unimplemented!("second derivatives of the fused glimpse are not needed")
+    }
+
+    fn matmul_2d(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct MatmulBackward;
+
+        impl<B: Backend + FusedOps> Backward<B, 2> for MatmulBackward {
+            /// Both factors: each one's gradient needs the other.
+            type State = (FloatTensor<B>, FloatTensor<B>);
+
+            fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let [pa, pb] = ops.parents;
+                let grad = grads.consume::<B>(&ops.node);
+                let (a, b) = ops.state;
+                // C = A B: dA = dC B^T, dB = A^T dC.
+                if let Some(pa) = pa {
+                    grads.register::<B>(pa.id, B::matmul_2d(grad.clone(), b, false, true));
+                }
+                if let Some(pb) = pb {
+                    grads.register::<B>(pb.id, B::matmul_2d(a, grad, true, false));
+                }
+            }
+        }
+
+        assert!(!ta && !tb, "matmul_2d with autodiff takes its factors as given");
+        match MatmulBackward
+            .prepare::<C>([a.node(), b.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let (a, b) = (a.into_primitive(), b.into_primitive());
+                let c = B::matmul_2d(a.clone(), b.clone(), false, false);
+                prep.finish((a, b), c)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::matmul_2d(a.into_primitive(), b.into_primitive(), false, false)),
+        }
     }
 }

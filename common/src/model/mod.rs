@@ -10,6 +10,7 @@
 pub mod attention;
 pub mod config;
 pub mod decoder;
+pub mod dense;
 pub mod encoder;
 pub mod fastmath;
 pub mod features;

@@ -187,3 +187,71 @@ fn product_sum(a: &[f32], b: &[f32], f: &[f32], out: &mut [f32]) -> f32 {
 fn finite_or_zero(max: f32) -> f32 {
     if max.is_finite() { max } else { 0.0 }
 }
+
+/// `op(a) op(b)` for row-major `a` [a_dims] and `b` [b_dims], each used as
+/// given or transposed (`ta`, `tb`: the transpose is only a choice of
+/// strides, nothing is copied). Returns the row-major product and its [M, N].
+///
+/// The output is written by gemm into a vector that nothing zeroed first,
+/// which is the point of this function (see `super::FusedOps::matmul_2d`).
+pub fn matmul(
+    a: &[f32],
+    a_dims: [usize; 2],
+    ta: bool,
+    b: &[f32],
+    b_dims: [usize; 2],
+    tb: bool,
+) -> (Vec<f32>, [usize; 2]) {
+    // op(x)'s element (i, l) of a row-major [r, c] x sits at i c + l, or at l c + i transposed.
+    let operand = |[r, c]: [usize; 2], t: bool| {
+        if t {
+            ([c, r], (1, c as isize))
+        } else {
+            ([r, c], (c as isize, 1))
+        }
+    };
+    let ([m, k], (a_rs, a_cs)) = operand(a_dims, ta);
+    let ([k_b, n], (b_rs, b_cs)) = operand(b_dims, tb);
+    assert_eq!(
+        k,
+        k_b,
+        "matmul: inner dimensions {a_dims:?}{} x {b_dims:?}{}",
+        if ta { "^T" } else { "" },
+        if tb { "^T" } else { "" }
+    );
+    assert_eq!(a.len(), a_dims[0] * a_dims[1], "matmul: a holds {a_dims:?}");
+    assert_eq!(b.len(), b_dims[0] * b_dims[1], "matmul: b holds {b_dims:?}");
+    if k == 0 {
+        return (vec![0.0; m * n], [m, n]);
+    }
+    let mut c: Vec<f32> = Vec::with_capacity(m * n);
+    // SAFETY: the pointers cover a, b and c's m n elements with the strides
+    // given; with read_dst false gemm writes every element of c and reads
+    // none, so the length can then be set.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.as_ptr(),
+            a_cs,
+            a_rs,
+            b.as_ptr(),
+            b_cs,
+            b_rs,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            // One thread: the learner and the rollouts already run one batch chunk per thread.
+            gemm::Parallelism::None,
+        );
+        c.set_len(m * n);
+    }
+    (c, [m, n])
+}
