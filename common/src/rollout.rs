@@ -331,7 +331,7 @@ fn sample(log_probs: &[f32], rng: &mut Pcg64) -> usize {
 
 /// Encodes and decodes in one call, each instance under symmetry `syms[i]`.
 ///
-/// burn's encoder runs on one thread at these sizes, so the batch is encoded
+/// burn's encoder runs on one thread (see `Learner`'s chunks), so the batch is encoded
 /// in one slice per rayon thread, side by side (instances are encoded
 /// independently: the slices give what the whole batch would).
 pub fn rollout(policy: &Policy, instances: &[&Instance], syms: &[usize], how: Decode, rng: &mut Pcg64) -> RolloutBatch {

@@ -281,7 +281,9 @@ impl Learner {
         let chunks = chunk_ranges(b, per_instance, self.config.chunk_elements, threads);
         let mut accumulator = GradientsAccumulator::<Policy>::new();
         let (mut loss, mut weight_sum, mut extras) = (0.0, 0.0, Vec::with_capacity(chunks.len()));
-        // burn's CPU kernels at these sizes run on one thread, so the chunks
+        // burn's CPU kernels run on one thread here (burn-flex without its
+        // `rayon` feature: with it and `simd`, pdp20 train and greedy measured
+        // the same, 2026-12-16), and so do the fused products, so the chunks
         // (independent forward and backward passes) run side by side, one per
         // thread; their gradients are summed in chunk order, so the result
         // does not depend on which thread finished first.

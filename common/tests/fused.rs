@@ -231,7 +231,7 @@ fn the_fused_product_without_autodiff_gives_burns_matmul() {
     let ta = || Tensor::<2>::from_data(TensorData::new(a.clone(), [m, k]), &d);
     let tb = || Tensor::<2>::from_data(TensorData::new(b.clone(), [k, n]), &d);
     assert_close(
-        &values(fused::matmul_2d(ta(), tb())),
+        &values(fused::matmul(ta(), tb())),
         &values(ta().matmul(tb())),
         1e-5,
         "product",
@@ -239,5 +239,36 @@ fn the_fused_product_without_autodiff_gives_burns_matmul() {
     // A transposed view as input: values() copies it contiguous first.
     let at = Tensor::<2>::from_data(TensorData::new(a.clone(), [m, k]), &d).transpose();
     let want = values(at.clone().matmul(ta()));
-    assert_close(&values(fused::matmul_2d(at, ta())), &want, 1e-5, "product of a view");
+    assert_close(&values(fused::matmul(at, ta())), &want, 1e-5, "product of a view");
+}
+
+#[test]
+fn the_fused_batched_product_reads_views_and_matches_burns_matmul_and_its_gradients() {
+    let mut rng = Pcg64::seed(13);
+    let d = device();
+    // q [B, heads, S, dk] from a [B, S, heads * dk] tensor by reshape and swap (the
+    // attention's split heads), times k^T as a swap_dims view: the encoder's scores.
+    let (b, heads, s, dk) = (3, 4, 7, 5);
+    let xq = random([1, b, s, heads * dk], 1.0, &mut rng);
+    let xk = random([1, b, s, heads * dk], 1.0, &mut rng);
+    let up = random([b, heads, s, s], 1.0, &mut rng);
+    let run = |fused: bool| {
+        let leaf =
+            |x: &[f32]| Tensor::<3>::from_data(TensorData::new(x.to_vec(), [b, s, heads * dk]), &d).require_grad();
+        let (q, k) = (leaf(&xq), leaf(&xk));
+        let split = |t: Tensor<3>| t.reshape([b, s, heads, dk]).swap_dims(1, 2);
+        let (qh, kt) = (split(q.clone()), split(k.clone()).swap_dims(2, 3));
+        let scores = if fused { fused::matmul(qh, kt) } else { qh.matmul(kt) };
+        let up = Tensor::<4>::from_data(TensorData::new(up.clone(), [b, heads, s, s]), &d);
+        let grads = (scores.clone() * up).sum().backward();
+        (
+            values(scores),
+            values(q.grad(&grads).unwrap()),
+            values(k.grad(&grads).unwrap()),
+        )
+    };
+    let (fused, plain) = (run(true), run(false));
+    assert_close(&fused.0, &plain.0, 1e-5, "scores");
+    assert_close(&fused.1, &plain.1, 1e-5, "d q");
+    assert_close(&fused.2, &plain.2, 1e-5, "d k");
 }

@@ -2,7 +2,7 @@
 //! branches *before* one shared output projection (the authors' code), and the
 //! decoder's glimpse takes an additive feasibility mask.
 
-use super::dense::linear;
+use super::dense::{linear, matmul};
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::softmax;
@@ -63,7 +63,7 @@ pub fn merge_heads(x: Tensor<4>) -> Tensor<3> {
 /// softmax(q k^T / sqrt(dk)) v over the allowed keys, on [B, heads, S, dk].
 pub fn scaled_dot_product(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, allowed: Option<Tensor<4>>) -> Tensor<4> {
     let dk = q.dims()[3] as f64;
-    let scores = q.matmul(k.swap_dims(2, 3)).div_scalar(dk.sqrt());
+    let scores = matmul(q, k.swap_dims(2, 3)).div_scalar(dk.sqrt());
     let weights = match allowed {
         #[cfg(feature = "flex")]
         None if super::fused::available(&scores.device()) => {
@@ -74,7 +74,7 @@ pub fn scaled_dot_product(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, allowed: Opt
         None => softmax(scores, 3),
         Some(allowed) => masked_softmax(scores, allowed, 3),
     };
-    weights.matmul(v)
+    matmul(weights, v)
 }
 
 /// Softmax over the allowed entries (`allowed`: 1 or 0, broadcastable) of

@@ -2,7 +2,7 @@
 //! gate that mixes them.
 
 use super::attention::{clipped_log_softmax, merge_heads, split_heads};
-use super::dense::linear;
+use super::dense::{linear, matmul};
 use super::inference::PointerArrays;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -112,15 +112,14 @@ impl PointerDecoder {
         // [B * rows, heads * N]: row r's compatibility with node j at [r, h * N + j].
         let table = |queries: &Tensor<3>| {
             let rows = queries.dims()[1];
-            split_heads(queries.clone(), heads)
-                .matmul(cache.k_t.clone())
+            matmul(split_heads(queries.clone(), heads), cache.k_t.clone())
                 .mul_scalar(scale)
                 .swap_dims(1, 2)
                 .reshape([b * rows, heads * n])
         };
         let weights = glimpse_weights(table(&cache.qa), table(&cache.qb), a_rows, b_rows, feasible.clone());
-        let glimpse = merge_heads(weights.matmul(cache.v.clone()));
-        let u = glimpse.matmul(cache.keys_t.clone()) + cache.key_bias.clone();
+        let glimpse = merge_heads(matmul(weights, cache.v.clone()));
+        let u = matmul(glimpse, cache.keys_t.clone()) + cache.key_bias.clone();
         clipped_log_softmax(u, feasible, self.logit_clip)
     }
 

@@ -1,4 +1,4 @@
-//! Linear layers, through the fused 2-D product on flex.
+//! Linear layers and matrix products, through the fused product on flex.
 //!
 //! burn's `Linear::forward` is a matmul and a bias add; on flex its matmul
 //! output (and those of its backward) are each zeroed and copied once before
@@ -18,7 +18,7 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
         let rows = dims[..D - 1].iter().product();
         let weight = layer.weight.val();
         let d_out = weight.dims()[1];
-        let mut y = super::fused::matmul_2d(x.reshape([rows, d_in]), weight);
+        let mut y = super::fused::matmul(x.reshape([rows, d_in]), weight);
         if let Some(bias) = &layer.bias {
             y = y + bias.val().reshape([1, d_out]);
         }
@@ -26,4 +26,15 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
         return y.reshape(dims);
     }
     layer.forward(x)
+}
+
+/// `a.matmul(b)` for a [.., M, K] and b [.., K, N] with the same leading
+/// dimensions, through the fused product on flex (which also reads
+/// `swap_dims` views of the last two dimensions without copying them).
+pub fn matmul<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> Tensor<D> {
+    #[cfg(feature = "flex")]
+    if super::fused::available(&a.device()) {
+        return super::fused::matmul(a, b);
+    }
+    a.matmul(b)
 }

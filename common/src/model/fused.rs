@@ -85,14 +85,16 @@ pub trait FusedOps: Backend {
         ra: usize,
         rb: usize,
     ) -> FloatTensor<Self>;
-    /// The product `op(a) op(b)` of two 2-D tensors, each used as given or
-    /// transposed (`ta`, `tb`). burn-flex builds each matmul's output with
-    /// `FlexTensor::empty`, which zeroes a byte vector and copies it into an
-    /// aligned buffer: two passes over the output before gemm writes it
-    /// (`perf`: 9 % of a pdp20 training step). This one lets gemm write the
-    /// tensor's vector directly, and its backward is two more such products,
-    /// the transposes being strides. With autodiff only `ta = tb = false`.
-    fn matmul_2d(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self>;
+    /// The batch of matrix products `op(a) op(b)` over the last two
+    /// dimensions of two tensors with the same leading (batch) dimensions,
+    /// each factor used as given or transposed (`ta`, `tb`). burn-flex builds
+    /// each matmul's output with `FlexTensor::empty`, which zeroes a byte
+    /// vector and copies it into an aligned buffer: two passes over the output
+    /// before gemm writes it (`perf`: 9 % of a pdp20 training step). This one
+    /// lets gemm write the tensor's vector directly, reads burn's transposed
+    /// views (`swap_dims` of the last two) without copying them, and its
+    /// backward is two more such products, the transposes being strides.
+    fn matmul(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self>;
 }
 
 /// Whether `device` runs the fused operations (flex, with or without autodiff).
@@ -135,9 +137,10 @@ pub fn glimpse_weights(
     ))
 }
 
-/// [`FusedOps::matmul_2d`] on tensors (flex devices only: see [`available`]): a [M, K] times b [K, N].
-pub fn matmul_2d(a: Tensor<2>, b: Tensor<2>) -> Tensor<2> {
-    Tensor::from_dispatch(<Dispatch as FusedOps>::matmul_2d(
+/// [`FusedOps::matmul`] on tensors (flex devices only: see [`available`]):
+/// a [.., M, K] times b [.., K, N], the same leading dimensions -> [.., M, N].
+pub fn matmul<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> Tensor<D> {
+    Tensor::from_dispatch(<Dispatch as FusedOps>::matmul(
         a.into_dispatch(),
         b.into_dispatch(),
         false,
@@ -295,14 +298,51 @@ impl FusedOps for Flex {
         tensor(out, &[ra + rb, heads * n])
     }
 
-    fn matmul_2d(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self> {
-        let ((ad, a), (bd, b)) = (values(&a), values(&b));
-        let two = |d: &[usize]| -> [usize; 2] {
-            d.try_into()
-                .unwrap_or_else(|_| panic!("matmul_2d takes 2-D tensors, not {d:?}"))
-        };
-        let (c, dims) = kernels::matmul(&a, two(&ad), ta, &b, two(&bd), tb);
-        tensor(c, &dims)
+    fn matmul(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self> {
+        let (ad, bd) = (a.layout().shape().to_vec(), b.layout().shape().to_vec());
+        let rank = ad.len();
+        assert!(
+            rank >= 2 && bd.len() == rank,
+            "matmul of {ad:?} and {bd:?}: both of one rank >= 2"
+        );
+        assert_eq!(ad[..rank - 2], bd[..rank - 2], "matmul: the same leading dimensions");
+        let (oa, ob) = (operand(&a, ta), operand(&b, tb));
+        let out = kernels::matmul(&oa, &ob);
+        let mut dims = ad;
+        dims[rank - 2] = oa.dims[0];
+        dims[rank - 1] = ob.dims[1];
+        tensor(out, &dims)
+    }
+}
+
+/// op(t) (t, or its transpose when `transpose`) of each matrix in the last
+/// two dimensions of `t`, as gemm reads it from t's storage: any strides,
+/// so views are read in place.
+fn operand(t: &FloatTensor<Flex>, transpose: bool) -> kernels::Operand<'_> {
+    let layout = t.layout();
+    let (dims, strides) = (layout.shape().to_vec(), layout.strides());
+    assert!(
+        strides.iter().all(|&s| s >= 0),
+        "matmul of a flipped view (strides {strides:?})"
+    );
+    let rank = dims.len();
+    // Each matrix's start: the leading indices, odometer order, times their strides.
+    let mut offsets = vec![layout.start_offset()];
+    for (&n, &stride) in dims[..rank - 2].iter().zip(strides) {
+        offsets = offsets
+            .iter()
+            .flat_map(|&o| (0..n).map(move |i| o + i * stride as usize))
+            .collect();
+    }
+    let (r, c) = (dims[rank - 2], dims[rank - 1]);
+    let (rs, cs) = (strides[rank - 2] as usize, strides[rank - 1] as usize);
+    let (dims, rs, cs) = if transpose { ([c, r], cs, rs) } else { ([r, c], rs, cs) };
+    kernels::Operand {
+        data: t.storage::<f32>(),
+        offsets,
+        dims,
+        rs,
+        cs,
     }
 }
 
@@ -445,29 +485,39 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
         unimplemented!("second derivatives of the fused glimpse are not needed")
     }
 
-    fn matmul_2d(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self> {
+    fn matmul(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self> {
         #[derive(Debug)]
         struct MatmulBackward;
 
         impl<B: Backend + FusedOps> Backward<B, 2> for MatmulBackward {
-            /// Both factors: each one's gradient needs the other.
-            type State = (FloatTensor<B>, FloatTensor<B>);
+            /// Both factors and how each was used: each one's gradient needs the other.
+            type State = (FloatTensor<B>, FloatTensor<B>, bool, bool);
 
             fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
                 let [pa, pb] = ops.parents;
                 let grad = grads.consume::<B>(&ops.node);
-                let (a, b) = ops.state;
-                // C = A B: dA = dC B^T, dB = A^T dC.
+                let (a, b, ta, tb) = ops.state;
+                // C = op(A) op(B): d op(A) = dC op(B)^T, d op(B) = op(A)^T dC,
+                // and a transposed factor's gradient is the transpose of those.
                 if let Some(pa) = pa {
-                    grads.register::<B>(pa.id, B::matmul_2d(grad.clone(), b, false, true));
+                    let da = if ta {
+                        B::matmul(b.clone(), grad.clone(), tb, true)
+                    } else {
+                        B::matmul(grad.clone(), b.clone(), false, !tb)
+                    };
+                    grads.register::<B>(pa.id, da);
                 }
                 if let Some(pb) = pb {
-                    grads.register::<B>(pb.id, B::matmul_2d(a, grad, true, false));
+                    let db = if tb {
+                        B::matmul(grad, a, true, ta)
+                    } else {
+                        B::matmul(a, grad, !ta, false)
+                    };
+                    grads.register::<B>(pb.id, db);
                 }
             }
         }
 
-        assert!(!ta && !tb, "matmul_2d with autodiff takes its factors as given");
         match MatmulBackward
             .prepare::<C>([a.node(), b.node()])
             .compute_bound()
@@ -475,10 +525,10 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
         {
             OpsKind::Tracked(prep) => {
                 let (a, b) = (a.into_primitive(), b.into_primitive());
-                let c = B::matmul_2d(a.clone(), b.clone(), false, false);
-                prep.finish((a, b), c)
+                let c = B::matmul(a.clone(), b.clone(), ta, tb);
+                prep.finish((a, b, ta, tb), c)
             }
-            OpsKind::UnTracked(prep) => prep.finish(B::matmul_2d(a.into_primitive(), b.into_primitive(), false, false)),
+            OpsKind::UnTracked(prep) => prep.finish(B::matmul(a.into_primitive(), b.into_primitive(), ta, tb)),
         }
     }
 }

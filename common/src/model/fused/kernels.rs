@@ -188,70 +188,77 @@ fn finite_or_zero(max: f32) -> f32 {
     if max.is_finite() { max } else { 0.0 }
 }
 
-/// `op(a) op(b)` for row-major `a` [a_dims] and `b` [b_dims], each used as
-/// given or transposed (`ta`, `tb`: the transpose is only a choice of
-/// strides, nothing is copied). Returns the row-major product and its [M, N].
+/// One factor of a batch of matrix products as gemm reads it: matrix `i`
+/// of the batch starts at `offsets[i]` in `data`, and its element (row, col)
+/// of op(x) (x or its transpose) sits `row * rs + col * cs` further on. So
+/// transposes, and burn's views (`swap_dims`, heads split by a reshape and a
+/// swap), are only offsets and strides: nothing is copied.
+pub struct Operand<'a> {
+    pub data: &'a [f32],
+    pub offsets: Vec<usize>,
+    /// op(x)'s rows and columns.
+    pub dims: [usize; 2],
+    pub rs: usize,
+    pub cs: usize,
+}
+
+/// The products op(a_i) op(b_i) for each matrix i of the batch, row-major
+/// [batch, M, N] in one vector.
 ///
 /// The output is written by gemm into a vector that nothing zeroed first,
-/// which is the point of this function (see `super::FusedOps::matmul_2d`).
-pub fn matmul(
-    a: &[f32],
-    a_dims: [usize; 2],
-    ta: bool,
-    b: &[f32],
-    b_dims: [usize; 2],
-    tb: bool,
-) -> (Vec<f32>, [usize; 2]) {
-    // op(x)'s element (i, l) of a row-major [r, c] x sits at i c + l, or at l c + i transposed.
-    let operand = |[r, c]: [usize; 2], t: bool| {
-        if t {
-            ([c, r], (1, c as isize))
-        } else {
-            ([r, c], (c as isize, 1))
+/// which is the point of this function (see `super::FusedOps::matmul`).
+pub fn matmul(a: &Operand, b: &Operand) -> Vec<f32> {
+    let ([m, k], [k_b, n]) = (a.dims, b.dims);
+    assert_eq!(k, k_b, "matmul: inner dimensions of [{m}, {k}] x [{k_b}, {n}]");
+    let batch = a.offsets.len();
+    assert_eq!(batch, b.offsets.len(), "matmul: batches of one size");
+    for (x, what) in [(a, "a"), (b, "b")] {
+        let [r, c] = x.dims;
+        if r > 0 && c > 0 {
+            let reach = (r - 1) * x.rs + (c - 1) * x.cs;
+            assert!(
+                x.offsets.iter().all(|&o| o + reach < x.data.len()),
+                "matmul: {what}'s strides reach past its storage"
+            );
         }
-    };
-    let ([m, k], (a_rs, a_cs)) = operand(a_dims, ta);
-    let ([k_b, n], (b_rs, b_cs)) = operand(b_dims, tb);
-    assert_eq!(
-        k,
-        k_b,
-        "matmul: inner dimensions {a_dims:?}{} x {b_dims:?}{}",
-        if ta { "^T" } else { "" },
-        if tb { "^T" } else { "" }
-    );
-    assert_eq!(a.len(), a_dims[0] * a_dims[1], "matmul: a holds {a_dims:?}");
-    assert_eq!(b.len(), b_dims[0] * b_dims[1], "matmul: b holds {b_dims:?}");
+    }
+    let size = m * n;
     if k == 0 {
-        return (vec![0.0; m * n], [m, n]);
+        return vec![0.0; batch * size];
     }
-    let mut c: Vec<f32> = Vec::with_capacity(m * n);
-    // SAFETY: the pointers cover a, b and c's m n elements with the strides
-    // given; with read_dst false gemm writes every element of c and reads
-    // none, so the length can then be set.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            a.as_ptr(),
-            a_cs,
-            a_rs,
-            b.as_ptr(),
-            b_cs,
-            b_rs,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            // One thread: the learner and the rollouts already run one batch chunk per thread.
-            gemm::Parallelism::None,
-        );
-        c.set_len(m * n);
+    let mut out: Vec<f32> = Vec::with_capacity(batch * size);
+    let c = out.as_mut_ptr();
+    for i in 0..batch {
+        // SAFETY: the asserts above keep every element each operand's strides
+        // reach inside its storage; c's matrix i is its own m n elements. With
+        // read_dst false gemm writes every element of c and reads none, so the
+        // length can be set once all are written.
+        unsafe {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                c.add(i * size),
+                1,
+                n as isize,
+                false,
+                a.data.as_ptr().add(a.offsets[i]),
+                a.cs as isize,
+                a.rs as isize,
+                b.data.as_ptr().add(b.offsets[i]),
+                b.cs as isize,
+                b.rs as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                // One thread: the learner and the rollouts already run one batch chunk per thread.
+                gemm::Parallelism::None,
+            );
+        }
     }
-    (c, [m, n])
+    // SAFETY: all batch matrices were written above.
+    unsafe { out.set_len(batch * size) };
+    out
 }
