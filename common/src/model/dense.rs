@@ -2,7 +2,7 @@
 //!
 //! burn's `Linear::forward` is a matmul and a bias add; on flex its matmul
 //! output (and those of its backward) are each zeroed and copied once before
-//! gemm writes them (see [`super::fused::FusedOps::matmul_2d`]). [`linear`]
+//! gemm writes them (see [`super::fused::FusedOps::matmul`]). [`linear`]
 //! is the same map with the product written straight into its tensor, and
 //! the layer's parameters stay burn's `Linear`, so records are unchanged.
 
@@ -29,8 +29,8 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
 }
 
 /// `a.matmul(b)` for a [.., M, K] and b [.., K, N] with the same leading
-/// dimensions, through the fused product on flex (which also reads
-/// `swap_dims` views of the last two dimensions without copying them).
+/// dimensions, through the fused product on flex (which reads views, such
+/// as split heads and `swap_dims` transposes, without copying them).
 pub fn matmul<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> Tensor<D> {
     #[cfg(feature = "flex")]
     if super::fused::available(&a.device()) {

@@ -28,9 +28,10 @@
 //!   the softmax's `ds`, summed into the two table rows each query read, in
 //!   the same pass.
 //!
-//! * the 2-D matrix product (see [`FusedOps::matmul_2d`]), for the linear
-//!   layers ([`super::dense`]): burn-flex's own zeroes and copies every output
-//!   before gemm writes it; here gemm writes the output tensor's vector.
+//! * the (batched) matrix product (see [`FusedOps::matmul`]), for the linear
+//!   layers and the attentions ([`super::dense`]): burn-flex's own zeroes and
+//!   copies every output before gemm writes it; here gemm writes the output
+//!   tensor's vector.
 //!
 //! Other backends (ndarray, wgpu) take the composed versions in
 //! [`super::attention`]; `tests/model.rs` checks both give the same values
@@ -91,9 +92,9 @@ pub trait FusedOps: Backend {
     /// each matmul's output with `FlexTensor::empty`, which zeroes a byte
     /// vector and copies it into an aligned buffer: two passes over the output
     /// before gemm writes it (`perf`: 9 % of a pdp20 training step). This one
-    /// lets gemm write the tensor's vector directly, reads burn's transposed
-    /// views (`swap_dims` of the last two) without copying them, and its
-    /// backward is two more such products, the transposes being strides.
+    /// lets gemm write the tensor's vector directly, reads burn's views
+    /// (split heads, `swap_dims` transposes) in place through their strides,
+    /// and its backward is two more such products, the transposes being strides.
     fn matmul(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self>;
 }
 
@@ -319,6 +320,7 @@ impl FusedOps for Flex {
 /// two dimensions of `t`, as gemm reads it from t's storage: any strides,
 /// so views are read in place.
 fn operand(t: &FloatTensor<Flex>, transpose: bool) -> kernels::Operand<'_> {
+    assert_eq!(t.dtype(), DType::F32, "matmul of f32 tensors");
     let layout = t.layout();
     let (dims, strides) = (layout.shape().to_vec(), layout.strides());
     assert!(
