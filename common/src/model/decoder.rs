@@ -77,12 +77,9 @@ impl PointerDecoder {
         let flat = h.clone().reshape([b * n, d]);
         let key_scale = 1.0 / (d as f64).sqrt();
         // u_j = (g W + b_c) . h_j = g . (W h_j) + b_c . h_j, with W [d_in, d_out].
-        let keys = flat
-            .clone()
-            .matmul(self.combine.weight.val().transpose())
-            .mul_scalar(key_scale);
+        let keys = matmul(flat.clone(), self.combine.weight.val().transpose()).mul_scalar(key_scale);
         let key_bias = match &self.combine.bias {
-            Some(bias) => flat.matmul(bias.val().reshape([d, 1])).mul_scalar(key_scale),
+            Some(bias) => matmul(flat, bias.val().reshape([d, 1])).mul_scalar(key_scale),
             None => Tensor::zeros([b * n, 1], &h.device()),
         };
         PointerCache {

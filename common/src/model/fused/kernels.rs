@@ -1,5 +1,6 @@
 //! The row kernels on plain slices, one row of `n` at a time, each compiled
-//! for the baseline CPU and for AVX2 with FMA (picked at run time).
+//! for the baseline CPU and for AVX2 with FMA (picked at run time); and the
+//! batched matrix product on gemm (which picks its own kernels).
 
 use crate::model::attention::MASKED;
 use crate::model::fastmath::{dot, exp_in_place, masked_max, scaled_tanh_in_place, sum};
