@@ -81,9 +81,25 @@ pub fn sum(x: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + tail
 }
 
-/// Dot product with eight independent accumulators (see [`sum`]).
+/// Dot product. On x86-64 with AVX2 and FMA (checked at run time, once per
+/// process by the standard library's cached detection) four vector
+/// accumulators of fused multiply-adds: the decoder's logits are one d = 128
+/// dot per feasible node and step, and the compiler's own vectorisation of
+/// the portable loop below left them a chain of dependent adds that took
+/// half of multi-start greedy's decode loop at pdp80.
 #[inline(always)]
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has both features, checked just above.
+        return unsafe { dot_avx2_fma(a, b) };
+    }
+    dot_portable(a, b)
+}
+
+/// [`dot`] with eight independent accumulators (see [`sum`]).
+#[inline(always)]
+fn dot_portable(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
     let mut tail = 0.0;
@@ -96,6 +112,39 @@ pub fn dot(a: &[f32], b: &[f32]) -> f32 {
         }
     }
     acc.iter().sum::<f32>() + tail
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn dot_avx2_fma(a: &[f32], b: &[f32]) -> f32 {
+    use std::arch::x86_64::*;
+    let n = a.len().min(b.len());
+    let (pa, pb) = (a.as_ptr(), b.as_ptr());
+    let mut acc = [_mm256_setzero_ps(); 4];
+    let mut i = 0;
+    // SAFETY (every load below): i + 8 <= n elements of both slices.
+    while i + 32 <= n {
+        for (k, acc) in acc.iter_mut().enumerate() {
+            let (x, y) = unsafe { (_mm256_loadu_ps(pa.add(i + 8 * k)), _mm256_loadu_ps(pb.add(i + 8 * k))) };
+            *acc = _mm256_fmadd_ps(x, y, *acc);
+        }
+        i += 32;
+    }
+    while i + 8 <= n {
+        let (x, y) = unsafe { (_mm256_loadu_ps(pa.add(i)), _mm256_loadu_ps(pb.add(i))) };
+        acc[0] = _mm256_fmadd_ps(x, y, acc[0]);
+        i += 8;
+    }
+    let v = _mm256_add_ps(_mm256_add_ps(acc[0], acc[1]), _mm256_add_ps(acc[2], acc[3]));
+    let v = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+    let v = _mm_add_ps(v, _mm_movehl_ps(v, v));
+    let v = _mm_add_ss(v, _mm_shuffle_ps::<1>(v, v));
+    let mut total = _mm_cvtss_f32(v);
+    for k in i..n {
+        total += a[k] * b[k];
+    }
+    total
 }
 
 /// The maximum of x over the entries where `mask` > 0 (-inf if there is
@@ -161,11 +210,15 @@ mod tests {
     }
 
     #[test]
-    fn dot_handles_tails() {
-        let a: Vec<f32> = (0..21).map(|i| i as f32).collect();
-        let b: Vec<f32> = (0..21).map(|i| (i % 4) as f32).collect();
-        let want: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
-        assert_eq!(dot(&a, &b), want);
+    fn dot_handles_blocks_and_tails() {
+        // Small integers: every order of summation gives the same exact sum.
+        for len in [0, 5, 21, 32, 45, 128, 131] {
+            let a: Vec<f32> = (0..len).map(|i| (i % 13) as f32).collect();
+            let b: Vec<f32> = (0..len).map(|i| (i % 4) as f32 - 1.0).collect();
+            let want: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+            assert_eq!(dot(&a, &b), want, "length {len}");
+            assert_eq!(dot_portable(&a, &b), want, "length {len}");
+        }
     }
 
     #[test]

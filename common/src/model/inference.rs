@@ -144,22 +144,19 @@ impl<'a> PointerTables<'a> {
         for h in 0..heads {
             let ra = &self.ea[(a * heads + h) * n..][..n];
             let rb = &self.eb[(b_row * heads + h) * n..][..n];
-            let w = &mut s.weights[h * f..(h + 1) * f];
-            for (w, &j) in w.iter_mut().zip(feasible) {
-                *w = ra[j] * rb[j];
-            }
-            let mut total = sum(w);
+            let v = &p.v[(self.b * heads + h) * n * dk..(self.b * heads + h + 1) * n * dk];
+            let out = &mut s.glimpse[h * dk..(h + 1) * dk];
+            let total = table_glimpse(ra, rb, feasible, v, out);
             // Both factors are <= 1; their product underflows only when the
             // feasible nodes are far below both rows' maxima: then the exact
             // scores of this head, shifted by their own maximum.
             if total <= 1e-30 {
+                let w = &mut s.weights[h * f..(h + 1) * f];
                 let query = self.query(a, b_row);
                 p.scores(self.b, &query, h, feasible.iter().copied(), w);
                 shift_exp(w);
-                total = sum(w);
+                weighted_rows(w, 1.0 / sum(w), feasible, v, out);
             }
-            let v = &p.v[(self.b * heads + h) * n * dk..(self.b * heads + h + 1) * n * dk];
-            weighted_rows(w, 1.0 / total, feasible, v, &mut s.glimpse[h * dk..(h + 1) * dk]);
         }
         // Plain loops rather than iterator adaptors here and below: `extend`
         // with `map` compiles to a fold that is not inlined into the
@@ -309,6 +306,124 @@ fn log_add_exp(a: f32, b: f32) -> f32 {
     a.max(b) + softplus(-(a - b).abs())
 }
 
+/// One head's glimpse from the tables: out = sum_j w_j v_j / sum_j w_j over
+/// the `feasible` nodes j, with w_j = ra[j] rb[j]; returns sum_j w_j (out
+/// is not finite when that underflows to 0: the caller redoes it exactly).
+///
+/// One pass that forms each weight as it reads the node's row of `v`
+/// ([N, out.len()]). For the default head width (d 128 / 8 heads = 16) the
+/// row is a fixed-size array, so the accumulators live in registers; two
+/// sets of them, for even and odd nodes, so that consecutive adds into one
+/// register do not wait for each other.
+#[inline(always)]
+fn table_glimpse(ra: &[f32], rb: &[f32], feasible: &[usize], v: &[f32], out: &mut [f32]) -> f32 {
+    match out.len() {
+        #[cfg(target_arch = "x86_64")]
+        16 if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") => {
+            // SAFETY: the CPU has both features, checked just above.
+            unsafe { table_glimpse_16_avx2_fma(ra, rb, feasible, v, out) }
+        }
+        16 => table_glimpse_fixed::<16>(ra, rb, feasible, v, out),
+        32 => table_glimpse_fixed::<32>(ra, rb, feasible, v, out),
+        _ => {
+            let w: Vec<f32> = feasible.iter().map(|&j| ra[j] * rb[j]).collect();
+            let total = sum(&w);
+            weighted_rows(&w, 1.0 / total, feasible, v, out);
+            total
+        }
+    }
+}
+
+#[inline(always)]
+fn table_glimpse_fixed<const DK: usize>(ra: &[f32], rb: &[f32], feasible: &[usize], v: &[f32], out: &mut [f32]) -> f32 {
+    let row = |j: usize| -> &[f32; DK] { v[j * DK..(j + 1) * DK].try_into().expect("a row of v") };
+    let (mut acc0, mut acc1) = ([0f32; DK], [0f32; DK]);
+    let (mut t0, mut t1) = (0f32, 0f32);
+    let pairs = feasible.chunks_exact(2);
+    if let [j] = *pairs.remainder() {
+        let w = ra[j] * rb[j];
+        let x = row(j);
+        for l in 0..DK {
+            acc1[l] = w * x[l];
+        }
+        t1 = w;
+    }
+    for pair in pairs {
+        let (j0, j1) = (pair[0], pair[1]);
+        let (w0, w1) = (ra[j0] * rb[j0], ra[j1] * rb[j1]);
+        let (x0, x1) = (row(j0), row(j1));
+        for l in 0..DK {
+            acc0[l] += w0 * x0[l];
+            acc1[l] += w1 * x1[l];
+        }
+        t0 += w0;
+        t1 += w1;
+    }
+    let total = t0 + t1;
+    let scale = 1.0 / total;
+    for l in 0..DK {
+        out[l] = scale * (acc0[l] + acc1[l]);
+    }
+    total
+}
+
+/// [`table_glimpse_fixed`] for 16 channels in fused multiply-adds: a row is
+/// two vector registers, and the even and odd nodes' accumulators make four
+/// independent chains.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn table_glimpse_16_avx2_fma(ra: &[f32], rb: &[f32], feasible: &[usize], v: &[f32], out: &mut [f32]) -> f32 {
+    use std::arch::x86_64::*;
+    // The slice index checks the row's bounds; the loads then read its 16 floats.
+    let row = |j: usize| v[j * 16..(j + 1) * 16].as_ptr();
+    let mut acc = [_mm256_setzero_ps(); 4];
+    let (mut t0, mut t1) = (0f32, 0f32);
+    let pairs = feasible.chunks_exact(2);
+    if let [j] = *pairs.remainder() {
+        let w = ra[j] * rb[j];
+        let x = row(j);
+        // SAFETY: x points at 16 floats.
+        let (lo, hi) = unsafe { (_mm256_loadu_ps(x), _mm256_loadu_ps(x.add(8))) };
+        acc[2] = _mm256_mul_ps(_mm256_set1_ps(w), lo);
+        acc[3] = _mm256_mul_ps(_mm256_set1_ps(w), hi);
+        t1 = w;
+    }
+    for pair in pairs {
+        let (j0, j1) = (pair[0], pair[1]);
+        let (w0, w1) = (ra[j0] * rb[j0], ra[j1] * rb[j1]);
+        let (x0, x1) = (row(j0), row(j1));
+        // SAFETY: x0 and x1 point at 16 floats each.
+        let (a, b, c, d) = unsafe {
+            (
+                _mm256_loadu_ps(x0),
+                _mm256_loadu_ps(x0.add(8)),
+                _mm256_loadu_ps(x1),
+                _mm256_loadu_ps(x1.add(8)),
+            )
+        };
+        let (w0v, w1v) = (_mm256_set1_ps(w0), _mm256_set1_ps(w1));
+        acc[0] = _mm256_fmadd_ps(w0v, a, acc[0]);
+        acc[1] = _mm256_fmadd_ps(w0v, b, acc[1]);
+        acc[2] = _mm256_fmadd_ps(w1v, c, acc[2]);
+        acc[3] = _mm256_fmadd_ps(w1v, d, acc[3]);
+        t0 += w0;
+        t1 += w1;
+    }
+    let total = t0 + t1;
+    let scale = _mm256_set1_ps(1.0 / total);
+    let out: &mut [f32; 16] = (&mut out[..16]).try_into().expect("16 channels");
+    // SAFETY: out holds 16 floats.
+    unsafe {
+        _mm256_storeu_ps(out.as_mut_ptr(), _mm256_mul_ps(scale, _mm256_add_ps(acc[0], acc[2])));
+        _mm256_storeu_ps(
+            out.as_mut_ptr().add(8),
+            _mm256_mul_ps(scale, _mm256_add_ps(acc[1], acc[3])),
+        );
+    }
+    total
+}
+
 /// out = scale * sum_i w_i rows[i] for the rows `rows` of `v` ([N, out.len()]).
 ///
 /// Eight channels at a time in a local accumulator, which stays in a
@@ -401,6 +516,54 @@ mod tests {
         let max = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let lse = max + x.iter().map(|v| (v - max).exp()).sum::<f64>().ln();
         x.iter().map(|v| v - lse).collect()
+    }
+
+    #[test]
+    fn every_glimpse_path_gives_the_weighted_mean_of_the_rows() {
+        let n = 9;
+        let ra: Vec<f32> = (0..n).map(|j| 0.1 + ((j * 5) % 7) as f32 * 0.13).collect();
+        let rb: Vec<f32> = (0..n).map(|j| 0.2 + ((j * 3) % 5) as f32 * 0.17).collect();
+        let v: Vec<f32> = (0..n * 16).map(|i| ((i * 11) % 17) as f32 * 0.1 - 0.8).collect();
+        // Odd and even counts: the last node of an odd count is done apart.
+        for feasible in [vec![4], vec![0, 8], vec![1, 2, 6], vec![0, 1, 2, 3, 5, 6, 7, 8]] {
+            let w: Vec<f64> = feasible.iter().map(|&j| ra[j] as f64 * rb[j] as f64).collect();
+            let total: f64 = w.iter().sum();
+            let want: Vec<f64> = (0..16)
+                .map(|c| {
+                    w.iter()
+                        .zip(&feasible)
+                        .map(|(w, &j)| w * v[j * 16 + c] as f64)
+                        .sum::<f64>()
+                        / total
+                })
+                .collect();
+            let mut paths: Vec<(&str, Vec<f32>, f32)> = Vec::new();
+            let mut run = |name, f: &dyn Fn(&mut [f32]) -> f32| {
+                let mut out = vec![0f32; 16];
+                let t = f(&mut out);
+                paths.push((name, out, t));
+            };
+            run("dispatch", &|o| table_glimpse(&ra, &rb, &feasible, &v, o));
+            run("fixed", &|o| table_glimpse_fixed::<16>(&ra, &rb, &feasible, &v, o));
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                run("avx2", &|o| unsafe {
+                    table_glimpse_16_avx2_fma(&ra, &rb, &feasible, &v, o)
+                });
+            }
+            for (name, out, t) in paths {
+                assert!(
+                    (t as f64 - total).abs() < 1e-5,
+                    "{name} {feasible:?}: total {t} vs {total}"
+                );
+                for (c, (g, w)) in out.iter().zip(&want).enumerate() {
+                    assert!(
+                        (*g as f64 - w).abs() < 1e-5,
+                        "{name} {feasible:?} channel {c}: {g} vs {w}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
