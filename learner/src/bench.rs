@@ -4,6 +4,10 @@
 //!
 //! * `train`: sampling rollouts (one per pickup) on the inference backend, then
 //!   the teacher-forced learner step (forward with autodiff, backward, Adam);
+//! * `learn`: the learner process's step alone (forward with autodiff,
+//!   backward, Adam) on POMO sampling rollouts drawn beforehand, untimed, as
+//!   actors deliver them; `train` minus the rollouts' decoding (the PyTorch
+//!   script's `train` samples and learns in one pass, so it has no counterpart);
 //! * `rollout`: the sampling decode alone;
 //! * `greedy`: multi-start greedy decode;
 //! * `sample`: `--samples K` sampled tours per instance, as `learner eval
@@ -16,15 +20,21 @@ use anyhow::{Context, Result, bail};
 use common::model::{Backend, PolicyConfig, Variant};
 use common::rng::Pcg64;
 use common::rollout::{Decode, rollout};
-use common::train::{Learner, OptimConfig};
+use common::train::{Learner, OptimConfig, Trajectories};
 use common::{Generator, Instance, ProblemClass};
 use std::time::Instant;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum What {
+    /// Sampling rollouts and the learner step on them, in one process (as the PyTorch script's train).
     Train,
+    /// The learner step alone, on rollouts drawn beforehand (what the learner process does per step).
+    Learn,
+    /// The actors' sampling decode, one rollout per pickup.
     Rollout,
+    /// Multi-start greedy decode.
     Greedy,
+    /// `--samples K` sampled tours per instance.
     Sample,
 }
 
@@ -114,14 +124,23 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
     let mut learner = Learner::new(&cfg, optim, 0, &device);
     let mut generator = Generator::new(class, 0);
     let mut rng = Pcg64::seed(0);
-    let mut once = |learner: &mut Learner| {
+    // One measured run: whatever it needs prepared (untimed), then the timed part.
+    let mut once = |learner: &mut Learner| -> f64 {
         let insts: Vec<Instance> = (&mut generator).take(o.batch).collect();
         let refs: Vec<&Instance> = insts.iter().collect();
         let zeros = vec![0; refs.len()];
+        let t = Instant::now();
         match o.what {
             What::Train => {
                 // As `learner train` does: sampling and learning share one encoder pass.
                 learner.sample_and_step(&refs, &mut rng);
+            }
+            What::Learn => {
+                let batch = rollout(&learner.inference_model(), &refs, &zeros, Decode::Sample(n), &mut rng);
+                let traj = Trajectories::from_rollouts(refs.clone(), &batch);
+                let t = Instant::now();
+                learner.train_step(&traj);
+                return t.elapsed().as_secs_f64();
             }
             What::Rollout => {
                 rollout(&learner.inference_model(), &refs, &zeros, Decode::Sample(n), &mut rng);
@@ -139,20 +158,20 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
                 );
             }
         }
+        t.elapsed().as_secs_f64()
     };
     once(&mut learner); // warm-up
     let mut times = Vec::new();
     let end = Instant::now() + std::time::Duration::from_secs_f64(o.seconds);
     while Instant::now() < end || times.len() < o.min_runs.max(1) {
-        let t = Instant::now();
-        once(&mut learner);
-        times.push(t.elapsed().as_secs_f64());
+        times.push(once(&mut learner));
     }
     times.sort_by(f64::total_cmp);
     let med = times[times.len() / 2];
     Ok(BenchResult {
         what: match o.what {
             What::Train => "train",
+            What::Learn => "learn",
             What::Rollout => "rollout",
             What::Greedy => "greedy",
             What::Sample => "sample",
