@@ -34,6 +34,16 @@ pub fn exp_in_place(x: &mut [f32]) {
     }
 }
 
+/// x <- a e^(x - shift) where the mask a > 0, 0 elsewhere, in one pass (the
+/// mask's values, 1 or 0 in practice, are the factors). Masked entries enter
+/// `exp` as -100, so a masked huge value cannot overflow.
+#[inline(always)]
+pub fn masked_shifted_exp_in_place(x: &mut [f32], mask: &[f32], shift: f32) {
+    for (v, &a) in x.iter_mut().zip(mask) {
+        *v = exp_lane(if a > 0.0 { *v - shift } else { -100.0 }) * a;
+    }
+}
+
 /// x <- c tanh(x) for every element, as c (1 - 2 / (e^{2x} + 1)).
 #[inline(always)]
 pub fn scaled_tanh_in_place(x: &mut [f32], c: f32) {
@@ -186,6 +196,17 @@ mod tests {
         let mut tiny = [-87.4f32, -90.0, -1e9, f32::NEG_INFINITY];
         exp_in_place(&mut tiny);
         assert_eq!(tiny, [0.0; 4]);
+    }
+
+    #[test]
+    fn masked_shifted_exp_zeroes_the_masked_entries() {
+        let mut x = [1.0f32, 2.0, 1e30, -3.0, 0.5];
+        let mask = [1.0f32, 0.0, 0.0, 1.0, 1.0];
+        masked_shifted_exp_in_place(&mut x, &mask, 1.0);
+        let want = [1.0, 0.0, 0.0, (-4.0f64).exp(), (-0.5f64).exp()];
+        for (g, w) in x.iter().zip(want) {
+            assert!(((*g as f64) - w).abs() <= 1e-6 * w.max(1.0), "{x:?}");
+        }
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! batched matrix product on gemm (which picks its own kernels).
 
 use crate::model::attention::MASKED;
-use crate::model::fastmath::{dot, exp_in_place, masked_max, scaled_tanh_in_place, sum};
+use crate::model::fastmath::{dot, exp_in_place, masked_max, masked_shifted_exp_in_place, scaled_tanh_in_place, sum};
 
 /// x <- masked softmax of x; `rows[r]` is row r's row of `allowed`.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
@@ -11,14 +11,7 @@ pub fn softmax(x: &mut [f32], allowed: &[f32], rows: &[usize], n: usize) {
     for (r, y) in x.chunks_exact_mut(n).enumerate() {
         let a = &allowed[rows[r] * n..][..n];
         let max = finite_or_zero(masked_max(y, a));
-        // Masked entries enter exp as -100 (e^-100 is 0 here, without libm's slow underflow path).
-        for (y, &a) in y.iter_mut().zip(a) {
-            *y = if a > 0.0 { *y - max } else { -100.0 };
-        }
-        exp_in_place(y);
-        for (y, &a) in y.iter_mut().zip(a) {
-            *y *= a;
-        }
+        masked_shifted_exp_in_place(y, a, max);
         let total = sum(y);
         let inv = if total > 0.0 { 1.0 / total } else { 0.0 };
         y.iter_mut().for_each(|v| *v *= inv);
@@ -46,11 +39,9 @@ pub fn log_softmax(x: &mut [f32], allowed: &[f32], rows: &[usize], n: usize, cli
             scaled_tanh_in_place(row, clip);
         }
         let max = finite_or_zero(masked_max(row, a));
-        for ((e, &v), &a) in e.iter_mut().zip(row.iter()).zip(a) {
-            *e = if a > 0.0 { v - max } else { -100.0 };
-        }
-        exp_in_place(&mut e);
-        let lse = max + dot(&e, a).ln();
+        e.copy_from_slice(row);
+        masked_shifted_exp_in_place(&mut e, a, max);
+        let lse = max + sum(&e).ln();
         for (v, &a) in row.iter_mut().zip(a) {
             *v = if a > 0.0 { *v - lse } else { MASKED };
         }
