@@ -103,21 +103,31 @@ impl PointerDecoder {
         b_rows: Tensor<1, Int>,
         feasible: Tensor<3>,
     ) -> Tensor<3> {
-        let [b, _, n] = feasible.dims();
-        let heads = self.n_heads;
-        let scale = 1.0 / ((cache.qa.dims()[2] / heads) as f64).sqrt();
-        // [B * rows, heads * N]: row r's compatibility with node j at [r, h * N + j].
-        let table = |queries: &Tensor<3>| {
-            let rows = queries.dims()[1];
-            matmul(split_heads(queries.clone(), heads), cache.k_t.clone())
-                .mul_scalar(scale)
-                .swap_dims(1, 2)
-                .reshape([b * rows, heads * n])
-        };
-        let weights = glimpse_weights(table(&cache.qa), table(&cache.qb), a_rows, b_rows, feasible.clone());
+        let weights = glimpse_weights(
+            self.compatibilities(cache, &cache.qa),
+            self.compatibilities(cache, &cache.qb),
+            a_rows,
+            b_rows,
+            feasible.clone(),
+        );
         let glimpse = merge_heads(matmul(weights, cache.v.clone()));
         let u = matmul(glimpse, cache.keys_t.clone()) + cache.key_bias.clone();
         clipped_log_softmax(u, feasible, self.logit_clip)
+    }
+
+    /// [B * rows, heads * N]: the glimpse's scaled compatibility of each row
+    /// of `queries` ([B, rows, d], W_a or W_b applied to their sources) with
+    /// node j in head h, at [r, h * N + j]: the tables a query's two rows are
+    /// read from.
+    fn compatibilities(&self, cache: &PointerCache, queries: &Tensor<3>) -> Tensor<2> {
+        let [b, rows, d] = queries.dims();
+        let n = cache.key_bias.dims()[2];
+        let heads = self.n_heads;
+        let scale = 1.0 / ((d / heads) as f64).sqrt();
+        matmul(split_heads(queries.clone(), heads), cache.k_t.clone())
+            .mul_scalar(scale)
+            .swap_dims(1, 2)
+            .reshape([b * rows, heads * n])
     }
 
     /// The cache as plain per-instance arrays for the inference decoder (see [`super::inference`]).
@@ -128,9 +138,8 @@ impl PointerDecoder {
             d,
             nodes: n,
             b_rows: cache.qb.dims()[1],
-            qa: to_vec(cache.qa.clone()),
-            qb: to_vec(cache.qb.clone()),
-            k: to_vec(cache.k_t.clone().swap_dims(2, 3)),
+            ta: to_vec(self.compatibilities(cache, &cache.qa)),
+            tb: to_vec(self.compatibilities(cache, &cache.qb)),
             v: to_vec(cache.v.clone()),
             keys: to_vec(cache.keys_t.clone().swap_dims(1, 2)),
             key_bias: to_vec(cache.key_bias.clone()),

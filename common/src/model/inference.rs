@@ -11,8 +11,10 @@
 //!    projections, `q = W_a a + W_b b`, so its compatibility with node j is
 //!    `(W_a a).k_j + (W_b b).k_j`, and its softmax weight is proportional to
 //!    `exp((W_a a).k_j) * exp((W_b b).k_j)`. Both factors are tabulated per
-//!    instance for every possible a and b ([`PointerTables`]); a step
-//!    multiplies two table rows. Each row is shifted by its maximum before the
+//!    instance for every possible a and b ([`PointerTables`]; the
+//!    compatibilities come from one batched matrix product in the tensor
+//!    path, here they are only exponentiated); a step multiplies two table
+//!    rows. Each row is shifted by its maximum before the
 //!    `exp` (the softmax's normaliser absorbs the shift); where the product of
 //!    two shifted rows would underflow, the step recomputes the exact scores.
 //! 2. **Folded output projection.** The logit `u_j = (W_c g + b_c).h_j / sqrt(d)`
@@ -40,14 +42,13 @@ pub struct PointerArrays {
     pub(super) d: usize,
     /// Nodes per instance.
     pub(super) nodes: usize,
-    /// Rows of `qb` per instance (nodes for the intra decoder, 3 clusters for the inter one).
+    /// Rows of `tb` per instance (nodes for the intra decoder, 3 clusters for the inter one).
     pub(super) b_rows: usize,
-    /// [B, N, d]: W_a applied to every node.
-    pub(super) qa: Vec<f32>,
-    /// [B, S, d]: W_b applied to every row of b's source.
-    pub(super) qb: Vec<f32>,
-    /// [B, heads, N, dk]
-    pub(super) k: Vec<f32>,
+    /// [B, N, heads, N]: the glimpse's scaled compatibility (W_a h_a) . k_j / sqrt(dk)
+    /// of every a with every node j, per head.
+    pub(super) ta: Vec<f32>,
+    /// [B, S, heads, N]: the same for every row of W_b's source.
+    pub(super) tb: Vec<f32>,
     /// [B, heads, N, dk]
     pub(super) v: Vec<f32>,
     /// [B, N, d]: W_c^T h_j / sqrt(d), the logit keys with the output projection folded in.
@@ -94,16 +95,20 @@ impl BatchArrays {
 struct PointerTables<'a> {
     arrays: &'a PointerArrays,
     b: usize,
-    /// [N, heads, N]: exp(W_a h_a . k_j / sqrt(dk) - row max) for every a.
+    /// [N, heads, N]: this instance's rows of `arrays.ta`.
+    ta: &'a [f32],
+    /// [S, heads, N]: this instance's rows of `arrays.tb`.
+    tb: &'a [f32],
+    /// [N, heads, N]: exp(ta - row max).
     ea: Vec<f32>,
-    /// [S, heads, N]: the same for every row of W_b's source.
+    /// [S, heads, N]: exp(tb - row max).
     eb: Vec<f32>,
 }
 
 /// Buffers reused across steps.
 #[derive(Default)]
 struct Scratch {
-    /// [heads, F] softmax weights of the glimpse.
+    /// [F] one head's softmax weights, where the tables' product underflows.
     weights: Vec<f32>,
     /// [d]
     glimpse: Vec<f32>,
@@ -118,14 +123,16 @@ struct Scratch {
 impl<'a> PointerTables<'a> {
     #[inline(always)]
     fn new(arrays: &'a PointerArrays, b: usize) -> Self {
-        let (n, d) = (arrays.nodes, arrays.d);
-        let qa = &arrays.qa[b * n * d..(b + 1) * n * d];
-        let qb = &arrays.qb[b * arrays.b_rows * d..(b + 1) * arrays.b_rows * d];
+        let (n, row) = (arrays.nodes, arrays.n_heads * arrays.nodes);
+        let ta = &arrays.ta[b * n * row..(b + 1) * n * row];
+        let tb = &arrays.tb[b * arrays.b_rows * row..(b + 1) * arrays.b_rows * row];
         PointerTables {
             arrays,
             b,
-            ea: arrays.exp_table(b, qa),
-            eb: arrays.exp_table(b, qb),
+            ta,
+            tb,
+            ea: exp_rows(ta, n),
+            eb: exp_rows(tb, n),
         }
     }
 
@@ -136,9 +143,6 @@ impl<'a> PointerTables<'a> {
         let p = self.arrays;
         let (n, d, heads) = (p.nodes, p.d, p.n_heads);
         let dk = d / heads;
-        let f = feasible.len();
-        s.weights.clear();
-        s.weights.resize(heads * f, 0.0);
         s.glimpse.clear();
         s.glimpse.resize(d, 0.0);
         for h in 0..heads {
@@ -151,18 +155,21 @@ impl<'a> PointerTables<'a> {
             // feasible nodes are far below both rows' maxima: then the exact
             // scores of this head, shifted by their own maximum.
             if total <= 1e-30 {
-                let w = &mut s.weights[h * f..(h + 1) * f];
-                let query = self.query(a, b_row);
-                p.scores(self.b, &query, h, feasible.iter().copied(), w);
-                shift_exp(w);
-                weighted_rows(w, 1.0 / sum(w), feasible, v, out);
+                let (sa, sb) = (
+                    &self.ta[(a * heads + h) * n..][..n],
+                    &self.tb[(b_row * heads + h) * n..][..n],
+                );
+                s.weights.clear();
+                s.weights.extend(feasible.iter().map(|&j| sa[j] + sb[j]));
+                shift_exp(&mut s.weights);
+                weighted_rows(&s.weights, 1.0 / sum(&s.weights), feasible, v, out);
             }
         }
         // Plain loops rather than iterator adaptors here and below: `extend`
         // with `map` compiles to a fold that is not inlined into the
         // multiversioned decode loop, so it would run without AVX2.
         out.clear();
-        out.resize(f, 0.0);
+        out.resize(feasible.len(), 0.0);
         let keys = &p.keys[self.b * n * d..];
         let bias = &p.key_bias[self.b * n..];
         for (o, &j) in out.iter_mut().zip(feasible) {
@@ -171,45 +178,16 @@ impl<'a> PointerTables<'a> {
         scaled_tanh_in_place(out, p.logit_clip);
         log_softmax(out, &mut s.exps);
     }
-
-    /// W_a h_a + W_b src_b, [d].
-    #[inline(always)]
-    fn query(&self, a: usize, b_row: usize) -> Vec<f32> {
-        let (n, d) = (self.arrays.nodes, self.arrays.d);
-        let qa = &self.arrays.qa[(self.b * n + a) * d..][..d];
-        let qb = &self.arrays.qb[(self.b * self.arrays.b_rows + b_row) * d..][..d];
-        qa.iter().zip(qb).map(|(x, y)| x + y).collect()
-    }
 }
 
-impl PointerArrays {
-    /// [rows, heads, N]: exp(compatibility - row max) of every row of `q`
-    /// ([rows, d]) with every node of instance b, per head.
-    #[inline(always)]
-    fn exp_table(&self, b: usize, q: &[f32]) -> Vec<f32> {
-        let (n, d) = (self.nodes, self.d);
-        let rows = q.len() / d;
-        let mut out = vec![0f32; rows * self.n_heads * n];
-        for (a, row) in out.chunks_exact_mut(self.n_heads * n).enumerate() {
-            for (h, row) in row.chunks_exact_mut(n).enumerate() {
-                self.scores(b, &q[a * d..(a + 1) * d], h, 0..n, row);
-                shift_exp(row);
-            }
-        }
-        out
+/// exp(x - row max) of every row of n in `table`.
+#[inline(always)]
+fn exp_rows(table: &[f32], n: usize) -> Vec<f32> {
+    let mut e = table.to_vec();
+    for row in e.chunks_exact_mut(n) {
+        shift_exp(row);
     }
-
-    /// Head h's scaled compatibilities of `query` [d] with nodes `nodes` of instance b, into `out`.
-    #[inline(always)]
-    fn scores(&self, b: usize, query: &[f32], h: usize, nodes: impl Iterator<Item = usize>, out: &mut [f32]) {
-        let dk = self.d / self.n_heads;
-        let scale = 1.0 / (dk as f32).sqrt();
-        let q = &query[h * dk..(h + 1) * dk];
-        let k = &self.k[(b * self.n_heads + h) * self.nodes * dk..];
-        for (o, j) in out.iter_mut().zip(nodes) {
-            *o = dot(q, &k[j * dk..(j + 1) * dk]) * scale;
-        }
-    }
+    e
 }
 
 /// The policy on one instance: tables built, ready for any number of steps.
@@ -459,8 +437,16 @@ fn weighted_rows(w: &[f32], scale: f32, rows: &[usize], v: &[f32], out: &mut [f3
 mod tests {
     use super::*;
 
+    /// The projected queries and keys the tables of [`arrays`] come from.
+    struct Raw {
+        qa: Vec<f32>,
+        qb: Vec<f32>,
+        /// [heads, N, dk]
+        k: Vec<f32>,
+    }
+
     /// One instance of 3 pairs, 2 heads of 2 channels, hand-made arrays.
-    fn arrays(compat_boost: f32) -> PointerArrays {
+    fn arrays(compat_boost: f32) -> (PointerArrays, Raw) {
         let (n, d) = (7, 4);
         let mut qa: Vec<f32> = (0..n * d).map(|i| ((i * 7) % 5) as f32 * 0.3 - 0.6).collect();
         // A huge compatibility of every query with node 6 (through qa's and k's
@@ -472,28 +458,42 @@ mod tests {
                 k[(h * n + j) * 2] = if j == 6 { 1.0 } else { 0.0 };
             }
         }
-        PointerArrays {
+        let qb: Vec<f32> = (0..n * d).map(|i| ((i * 5) % 3) as f32 * 0.4 - 0.4).collect();
+        // [rows, heads, N] as the tensor path lays the tables out.
+        let table = |q: &[f32]| -> Vec<f32> {
+            let mut t = Vec::new();
+            for row in q.chunks_exact(d) {
+                for h in 0..2 {
+                    for j in 0..n {
+                        let dot: f32 = (0..2).map(|c| row[h * 2 + c] * k[(h * n + j) * 2 + c]).sum();
+                        t.push(dot / 2f32.sqrt());
+                    }
+                }
+            }
+            t
+        };
+        let arrays = PointerArrays {
             n_heads: 2,
             d,
             nodes: n,
             b_rows: n,
-            qb: (0..n * d).map(|i| ((i * 5) % 3) as f32 * 0.4 - 0.4).collect(),
-            qa,
+            ta: table(&qa),
+            tb: table(&qb),
             v: (0..2 * n * 2).map(|i| ((i * 11) % 13) as f32 * 0.1 - 0.6).collect(),
-            k,
             keys: (0..n * d).map(|i| ((i * 13) % 9) as f32 * 0.25 - 1.0).collect(),
             key_bias: (0..n).map(|j| j as f32 * 0.1).collect(),
             logit_clip: 10.0,
-        }
+        };
+        (arrays, Raw { qa, qb, k })
     }
 
     /// The same log-probabilities straight from the definition, in f64.
-    fn direct(p: &PointerArrays, a: usize, b: usize, feasible: &[usize]) -> Vec<f64> {
+    fn direct(p: &PointerArrays, raw: &Raw, a: usize, b: usize, feasible: &[usize]) -> Vec<f64> {
         let (d, dk) = (p.d, p.d / p.n_heads);
-        let q: Vec<f64> = (0..d).map(|c| (p.qa[a * d + c] + p.qb[b * d + c]) as f64).collect();
+        let q: Vec<f64> = (0..d).map(|c| (raw.qa[a * d + c] + raw.qb[b * d + c]) as f64).collect();
         let mut glimpse = vec![0f64; d];
         for h in 0..p.n_heads {
-            let k = |j: usize, t: usize| p.k[(h * p.nodes + j) * dk + t] as f64;
+            let k = |j: usize, t: usize| raw.k[(h * p.nodes + j) * dk + t] as f64;
             let s: Vec<f64> = feasible
                 .iter()
                 .map(|&j| (0..dk).map(|t| q[h * dk + t] * k(j, t)).sum::<f64>() / (dk as f64).sqrt())
@@ -570,7 +570,7 @@ mod tests {
     fn tables_give_the_definitions_log_probs_even_where_they_underflow() {
         let feasible = [1, 2, 4];
         for boost in [0.5, 400.0] {
-            let p = arrays(boost);
+            let (p, raw) = arrays(boost);
             let tables = PointerTables::new(&p, 0);
             if boost > 100.0 {
                 let row = &tables.ea[(3 * 2) * 7..][..7];
@@ -579,7 +579,7 @@ mod tests {
             let mut out = Vec::new();
             for (a, b) in [(0, 0), (3, 5), (6, 2)] {
                 tables.log_probs(a, b, &feasible, &mut Scratch::default(), &mut out);
-                for (got, want) in out.iter().zip(direct(&p, a, b, &feasible)) {
+                for (got, want) in out.iter().zip(direct(&p, &raw, a, b, &feasible)) {
                     assert!(
                         (*got as f64 - want).abs() < 1e-4,
                         "boost {boost} ({a}, {b}): {got} vs {want}"
