@@ -160,7 +160,10 @@ impl<'a> PointerTables<'a> {
                     &self.tb[(b_row * heads + h) * n..][..n],
                 );
                 s.weights.clear();
-                s.weights.extend(feasible.iter().map(|&j| sa[j] + sb[j]));
+                s.weights.resize(feasible.len(), 0.0);
+                for (w, &j) in s.weights.iter_mut().zip(feasible) {
+                    *w = sa[j] + sb[j];
+                }
                 shift_exp(&mut s.weights);
                 weighted_rows(&s.weights, 1.0 / sum(&s.weights), feasible, v, out);
             }
@@ -304,7 +307,10 @@ fn table_glimpse(ra: &[f32], rb: &[f32], feasible: &[usize], v: &[f32], out: &mu
         16 => table_glimpse_fixed::<16>(ra, rb, feasible, v, out),
         32 => table_glimpse_fixed::<32>(ra, rb, feasible, v, out),
         _ => {
-            let w: Vec<f32> = feasible.iter().map(|&j| ra[j] * rb[j]).collect();
+            let mut w = vec![0f32; feasible.len()];
+            for (w, &j) in w.iter_mut().zip(feasible) {
+                *w = ra[j] * rb[j];
+            }
             let total = sum(&w);
             weighted_rows(&w, 1.0 / total, feasible, v, out);
             total
