@@ -19,10 +19,15 @@ const ROUNDER: f32 = 12_582_912.0;
 #[inline(always)]
 fn exp_lane(x: f32) -> f32 {
     let xc = x.clamp(-87.3, 88.3);
-    let k = (xc * LOG2E + ROUNDER) - ROUNDER;
+    let rounded = xc * LOG2E + ROUNDER;
+    let k = rounded - ROUNDER;
     let r = (xc - k * LN2_HI) - k * LN2_LO;
     let p = 1.0 + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let scale = f32::from_bits((((k as i32) + 127) as u32) << 23);
+    // 2^k from the integer k held in `rounded`'s low mantissa bits (its ulp
+    // is 1): integer lane operations. `k as i32` is a saturating conversion,
+    // which the compiler did not vectorise: it took every exp scalar.
+    let k_int = rounded.to_bits().wrapping_sub(ROUNDER.to_bits());
+    let scale = f32::from_bits(k_int.wrapping_add(127) << 23);
     if x < -87.3 { 0.0 } else { p * scale }
 }
 
