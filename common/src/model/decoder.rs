@@ -41,12 +41,12 @@ pub struct PointerDecoder {
 /// What a pointer decoder precomputes per batch of instances.
 #[derive(Clone, Debug)]
 pub struct PointerCache {
-    /// [B, N, d]: W_a applied to every node.
-    qa: Tensor<3>,
-    /// [B, S, d]: W_b applied to every node (S = N) or cluster mean (S = 3).
-    qb: Tensor<3>,
-    /// [B, heads, dk, N]: the glimpse's keys, transposed.
-    k_t: Tensor<4>,
+    /// [B * N, heads * N]: the glimpse's compatibility table of W_a applied to
+    /// every node (see [`compatibilities`]).
+    ta: Tensor<2>,
+    /// [B * S, heads * N]: the same of W_b applied to every node (S = N) or
+    /// cluster mean (S = 3).
+    tb: Tensor<2>,
     /// [B, heads, N, dk]
     v: Tensor<4>,
     /// [B, d, N]: the logit keys with the output projection folded in,
@@ -82,10 +82,10 @@ impl PointerDecoder {
             Some(bias) => matmul(flat, bias.val().reshape([d, 1])).mul_scalar(key_scale),
             None => Tensor::zeros([b * n, 1], &h.device()),
         };
+        let k_t = split_heads(linear(&self.wk, h.clone()), heads).swap_dims(2, 3);
         PointerCache {
-            qa: linear(&self.wq_a, h.clone()),
-            qb: linear(&self.wq_b, b_source.clone()),
-            k_t: split_heads(linear(&self.wk, h.clone()), heads).swap_dims(2, 3),
+            ta: compatibilities(linear(&self.wq_a, h.clone()), k_t.clone(), heads),
+            tb: compatibilities(linear(&self.wq_b, b_source.clone()), k_t, heads),
             v: split_heads(linear(&self.wv, h.clone()), heads),
             keys_t: keys.reshape([b, n, d]).swap_dims(1, 2),
             key_bias: key_bias.reshape([b, 1, n]),
@@ -103,31 +103,10 @@ impl PointerDecoder {
         b_rows: Tensor<1, Int>,
         feasible: Tensor<3>,
     ) -> Tensor<3> {
-        let weights = glimpse_weights(
-            self.compatibilities(cache, &cache.qa),
-            self.compatibilities(cache, &cache.qb),
-            a_rows,
-            b_rows,
-            feasible.clone(),
-        );
+        let weights = glimpse_weights(cache.ta.clone(), cache.tb.clone(), a_rows, b_rows, feasible.clone());
         let glimpse = merge_heads(matmul(weights, cache.v.clone()));
         let u = matmul(glimpse, cache.keys_t.clone()) + cache.key_bias.clone();
         clipped_log_softmax(u, feasible, self.logit_clip)
-    }
-
-    /// [B * rows, heads * N]: the glimpse's scaled compatibility of each row
-    /// of `queries` ([B, rows, d], W_a or W_b applied to their sources) with
-    /// node j in head h, at [r, h * N + j]: the tables a query's two rows are
-    /// read from.
-    fn compatibilities(&self, cache: &PointerCache, queries: &Tensor<3>) -> Tensor<2> {
-        let [b, rows, d] = queries.dims();
-        let n = cache.key_bias.dims()[2];
-        let heads = self.n_heads;
-        let scale = 1.0 / ((d / heads) as f64).sqrt();
-        matmul(split_heads(queries.clone(), heads), cache.k_t.clone())
-            .mul_scalar(scale)
-            .swap_dims(1, 2)
-            .reshape([b * rows, heads * n])
     }
 
     /// The cache as plain per-instance arrays for the inference decoder (see [`super::inference`]).
@@ -137,15 +116,30 @@ impl PointerDecoder {
             n_heads: self.n_heads,
             d,
             nodes: n,
-            b_rows: cache.qb.dims()[1],
-            ta: to_vec(self.compatibilities(cache, &cache.qa)),
-            tb: to_vec(self.compatibilities(cache, &cache.qb)),
+            b_rows: cache.tb.dims()[0] / cache.key_bias.dims()[0],
+            ta: to_vec(cache.ta.clone()),
+            tb: to_vec(cache.tb.clone()),
             v: to_vec(cache.v.clone()),
             keys: to_vec(cache.keys_t.clone().swap_dims(1, 2)),
             key_bias: to_vec(cache.key_bias.clone()),
             logit_clip: self.logit_clip as f32,
         }
     }
+}
+
+/// [B * rows, heads * N]: the glimpse's scaled compatibility of each row of
+/// `queries` ([B, rows, d], W_a or W_b applied to their sources) with node j
+/// in head h (keys `k_t` [B, heads, dk, N]), at [r, h * N + j]: the tables a
+/// query's two rows are read from, by the teacher-forced pass and by the
+/// inference decoder alike.
+fn compatibilities(queries: Tensor<3>, k_t: Tensor<4>, heads: usize) -> Tensor<2> {
+    let [b, rows, d] = queries.dims();
+    let n = k_t.dims()[3];
+    let scale = 1.0 / ((d / heads) as f64).sqrt();
+    matmul(split_heads(queries, heads), k_t)
+        .mul_scalar(scale)
+        .swap_dims(1, 2)
+        .reshape([b * rows, heads * n])
 }
 
 /// The glimpse's weights [B, heads, Q, N]: the softmax over the feasible nodes

@@ -26,7 +26,9 @@
 //!
 //! Everything here is `#[inline(always)]` so that it compiles into the
 //! rollout's decode loop, which is built for several CPUs (see
-//! `rollout::decode_instance`).
+//! `rollout::decode_instance`), except the AVX2/FMA glimpse head: Rust does
+//! not force-inline a `#[target_feature]` function, so it is a call per head
+//! and step, picked at run time.
 //!
 //! `tests/model.rs` checks these log-probabilities against the tensor path for
 //! every variant, mixture and start.
