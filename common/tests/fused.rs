@@ -125,53 +125,6 @@ fn fused_log_softmax_matches_the_composed_one_clipped_or_not() {
 }
 
 #[test]
-fn fused_glimpse_weights_match_the_composed_ones_and_survive_underflow() {
-    let mut rng = Pcg64::seed(9);
-    let (batch, heads, q, n, ra, rb) = (2, 3, 5, 7, 2 * 7, 2 * 3);
-    // scale 60: rows whose two shifts multiply to nothing take the exact path.
-    for scale in [4.0, 60.0] {
-        let ta = random([1, 1, ra, heads * n], scale, &mut rng);
-        let tb = random([1, 1, rb, heads * n], scale, &mut rng);
-        let a: Vec<i64> = (0..batch * q)
-            .map(|r| ((r / q) * 7 + rng.next_u64() as usize % 7) as i64)
-            .collect();
-        let b: Vec<i64> = (0..batch * q)
-            .map(|r| ((r / q) * 3 + rng.next_u64() as usize % 3) as i64)
-            .collect();
-        let f = mask([1, batch, q, n], &mut rng);
-        let w = random([batch, heads, q, n], 1.0, &mut rng);
-        let run = |fused_op: bool| {
-            let d = device();
-            let leaf = |v: &[f32], r: usize| {
-                Tensor::<2>::from_data(TensorData::new(v.to_vec(), [r, heads * n]), &d).require_grad()
-            };
-            let (ta, tb) = (leaf(&ta, ra), leaf(&tb, rb));
-            let feasible = Tensor::<3>::from_data(TensorData::new(f.clone(), [batch, q, n]), &d);
-            let rows =
-                |r: &[i64]| Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(r.to_vec(), [r.len()]), &d);
-            let op = if fused_op {
-                fused::glimpse_weights
-            } else {
-                composed::glimpse_weights
-            };
-            let p = op(ta.clone(), tb.clone(), rows(&a), rows(&b), feasible);
-            let w = Tensor::<4>::from_data(TensorData::new(w.clone(), [batch, heads, q, n]), &d);
-            let grads = (p.clone() * w).sum().backward();
-            let (ga, gb) = (
-                ta.grad(&grads).expect("ta's gradient"),
-                tb.grad(&grads).expect("tb's gradient"),
-            );
-            (values(p), values(ga), values(gb))
-        };
-        let ((p, ga, gb), (p0, ga0, gb0)) = (run(true), run(false));
-        assert_close(&p, &p0, 1e-5, &format!("glimpse weights (scale {scale})"));
-        assert_close(&ga, &ga0, 1e-4, &format!("gradient of table a (scale {scale})"));
-        assert_close(&gb, &gb0, 1e-4, &format!("gradient of table b (scale {scale})"));
-        assert!(p.contains(&0.0) && ga.iter().any(|&g| g != 0.0) && gb.iter().any(|&g| g != 0.0));
-    }
-}
-
-#[test]
 fn the_fused_linear_matches_burns_linear_in_values_and_all_three_gradients() {
     use burn::module::Param;
     use burn::nn::LinearConfig;
@@ -271,4 +224,84 @@ fn the_fused_batched_product_reads_views_and_matches_burns_matmul_and_its_gradie
     assert_close(&fused.0, &plain.0, 1e-5, "scores");
     assert_close(&fused.1, &plain.1, 1e-5, "d q");
     assert_close(&fused.2, &plain.2, 1e-5, "d k");
+}
+
+#[test]
+fn the_fused_pointer_decoder_matches_the_composed_one_in_values_and_all_five_gradients() {
+    use burn::tensor::Int;
+    use common::model::attention::merge_heads;
+    let mut rng = Pcg64::seed(14);
+    // (batch, heads, queries, nodes, d, rows of table b per instance, table scale, clip):
+    // a tiny inter-cluster decoder; a pdp20-sized intra one with the default head
+    // width; tables scaled so that some queries' two row shifts underflow.
+    for (batch, heads, q, n, d, s, scale, clip) in [
+        (2, 4, 6, 9, 16, 3, 3.0, 10.0),
+        (3, 8, 12, 21, 128, 21, 3.0, 0.0),
+        (2, 2, 5, 7, 12, 7, 60.0, 10.0),
+    ] {
+        let dk = d / heads;
+        let (ra, rb) = (batch * n, batch * s);
+        let ta = random([1, 1, ra, heads * n], scale, &mut rng);
+        let tb = random([1, 1, rb, heads * n], scale, &mut rng);
+        let v = random([batch, heads, n, dk], 1.0, &mut rng);
+        let keys = random([1, batch, n, d], 0.3, &mut rng);
+        let bias = random([1, batch, 1, n], 0.5, &mut rng);
+        let a: Vec<i64> = (0..batch * q)
+            .map(|r| ((r / q) * n + rng.next_u64() as usize % n) as i64)
+            .collect();
+        let b: Vec<i64> = (0..batch * q)
+            .map(|r| ((r / q) * s + rng.next_u64() as usize % s) as i64)
+            .collect();
+        let f = mask([1, batch, q, n], &mut rng);
+        let w = random([1, batch, q, n], 1.0, &mut rng);
+        let run = |fused_op: bool| {
+            let dev = device();
+            let ta = Tensor::<2>::from_data(TensorData::new(ta.clone(), [ra, heads * n]), &dev).require_grad();
+            let tb = Tensor::<2>::from_data(TensorData::new(tb.clone(), [rb, heads * n]), &dev).require_grad();
+            let v = Tensor::<4>::from_data(TensorData::new(v.clone(), [batch, heads, n, dk]), &dev).require_grad();
+            let keys = Tensor::<3>::from_data(TensorData::new(keys.clone(), [batch, n, d]), &dev).require_grad();
+            let bias = Tensor::<3>::from_data(TensorData::new(bias.clone(), [batch, 1, n]), &dev).require_grad();
+            let feasible = Tensor::<3>::from_data(TensorData::new(f.clone(), [batch, q, n]), &dev);
+            let rows = |r: &[i64]| Tensor::<1, Int>::from_data(TensorData::new(r.to_vec(), [r.len()]), &dev);
+            let l = if fused_op {
+                fused::pointer::pointer_log_probs(
+                    ta.clone(),
+                    tb.clone(),
+                    v.clone(),
+                    keys.clone(),
+                    bias.clone(),
+                    rows(&a),
+                    rows(&b),
+                    feasible,
+                    clip,
+                )
+            } else {
+                let p = composed::glimpse_weights(ta.clone(), tb.clone(), rows(&a), rows(&b), feasible.clone());
+                let glimpse = merge_heads(p.matmul(v.clone()));
+                let u = glimpse.matmul(keys.clone().swap_dims(1, 2)) + bias.clone();
+                let z = if clip > 0.0 { u.tanh().mul_scalar(clip) } else { u };
+                composed::masked_log_softmax(z, feasible, 2)
+            };
+            let wt = Tensor::<3>::from_data(TensorData::new(w.clone(), [batch, q, n]), &dev);
+            let grads = (l.clone() * wt).sum().backward();
+            (
+                values(l),
+                [
+                    values(ta.grad(&grads).expect("ta")),
+                    values(tb.grad(&grads).expect("tb")),
+                    values(v.grad(&grads).expect("v")),
+                    values(keys.grad(&grads).expect("keys")),
+                    values(bias.grad(&grads).expect("key bias")),
+                ],
+            )
+        };
+        let ((l, grads), (l0, grads0)) = (run(true), run(false));
+        let case = format!("n {n}, d {d}, scale {scale}, clip {clip}");
+        assert_close(&l, &l0, 1e-5, &format!("log-probabilities ({case})"));
+        for ((g, g0), what) in grads.iter().zip(&grads0).zip(["ta", "tb", "v", "keys", "key bias"]) {
+            assert_close(g, g0, 2e-4, &format!("gradient of {what} ({case})"));
+            assert!(g.iter().any(|&x| x != 0.0), "{what}: a live gradient ({case})");
+        }
+        assert!(l.contains(&common::model::attention::MASKED), "masked nodes ({case})");
+    }
 }

@@ -103,7 +103,27 @@ impl PointerDecoder {
         b_rows: Tensor<1, Int>,
         feasible: Tensor<3>,
     ) -> Tensor<3> {
-        let weights = glimpse_weights(cache.ta.clone(), cache.tb.clone(), a_rows, b_rows, feasible.clone());
+        #[cfg(feature = "flex")]
+        if super::fused::available(&feasible.device()) {
+            return super::fused::pointer::pointer_log_probs(
+                cache.ta.clone(),
+                cache.tb.clone(),
+                cache.v.clone(),
+                cache.keys_t.clone().swap_dims(1, 2),
+                cache.key_bias.clone(),
+                a_rows,
+                b_rows,
+                feasible,
+                self.logit_clip as f32,
+            );
+        }
+        let weights = super::attention::composed::glimpse_weights(
+            cache.ta.clone(),
+            cache.tb.clone(),
+            a_rows,
+            b_rows,
+            feasible.clone(),
+        );
         let glimpse = merge_heads(matmul(weights, cache.v.clone()));
         let u = matmul(glimpse, cache.keys_t.clone()) + cache.key_bias.clone();
         clipped_log_softmax(u, feasible, self.logit_clip)
@@ -140,25 +160,6 @@ fn compatibilities(queries: Tensor<3>, k_t: Tensor<4>, heads: usize) -> Tensor<2
         .mul_scalar(scale)
         .swap_dims(1, 2)
         .reshape([b * rows, heads * n])
-}
-
-/// The glimpse's weights [B, heads, Q, N]: the softmax over the feasible nodes
-/// (`feasible` [B, Q, N]) of each query's two compatibility rows added, read
-/// from the tables `ta` [RA, heads * N] and `tb` [RB, heads * N] at `a_rows`
-/// and `b_rows` [B * Q]. Fused on flex (one pass, exponentials per table
-/// row: see [`super::fused`]), composed elsewhere.
-fn glimpse_weights(
-    ta: Tensor<2>,
-    tb: Tensor<2>,
-    a_rows: Tensor<1, Int>,
-    b_rows: Tensor<1, Int>,
-    feasible: Tensor<3>,
-) -> Tensor<4> {
-    #[cfg(feature = "flex")]
-    if super::fused::available(&feasible.device()) {
-        return super::fused::glimpse_weights(ta, tb, a_rows, b_rows, feasible);
-    }
-    super::attention::composed::glimpse_weights(ta, tb, a_rows, b_rows, feasible)
 }
 
 /// The gate (paper Section 4.3): an MLP over [h_last, mean of the current

@@ -18,15 +18,8 @@
 //!   `dz_j = a_j (dl_j - p_j sum_k a_k dl_k)` with `p_j = e^{l_j}`, then
 //!   `dx_j = dz_j C (1 - tanh^2 x_j)` when clipped.
 //!
-//! * the pointer decoders' glimpse weights (see [`FusedOps::glimpse_weights`]):
-//!   the masked softmax of `s = A[a] + B[b]`, two rows of compatibility
-//!   tables added per query. Since `e^{A+B} = e^A e^B`, the exponentials are
-//!   taken once per table row (N rows, not one per decoding step of every
-//!   rollout), each row shifted by its own maximum; a query multiplies two
-//!   rows. Where that product underflows (the two shifts far from the
-//!   query's own maximum) the row is recomputed from the scores. Backward:
-//!   the softmax's `ds`, summed into the two table rows each query read, in
-//!   the same pass.
+//! * the pointer decoders' policy over each query's feasible nodes (see
+//!   [`pointer`]), its own extension trait.
 //!
 //! * the (batched) matrix product (see [`FusedOps::matmul`]), for the linear
 //!   layers and the attentions ([`super::dense`]): burn-flex's own zeroes and
@@ -42,8 +35,8 @@ use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::{FloatTensor, IntTensor};
-use burn::backend::{Autodiff, Backend, Dispatch, DispatchDevice, Flex, TensorMetadata, backend_extension};
-use burn::tensor::{DType, Device, Int, Slice, Tensor};
+use burn::backend::{Autodiff, Backend, Dispatch, DispatchDevice, Flex, backend_extension};
+use burn::tensor::{DType, Device, Tensor};
 
 /// The fused row operations. `allowed` is 1.0 / 0.0 with the rank of `x`,
 /// each dimension equal to x's or 1 (broadcast), the last equal.
@@ -63,28 +56,6 @@ pub trait FusedOps: Backend {
         allowed: FloatTensor<Self>,
         grad: FloatTensor<Self>,
         clip: f32,
-    ) -> FloatTensor<Self>;
-    /// Glimpse weights `p [B, heads, Q, N]`: for query r = b Q + q and head h,
-    /// the softmax over the feasible nodes j (`feasible [B, Q, N]`, 1 / 0) of
-    /// `ta[a_rows[r], h N + j] + tb[b_rows[r], h N + j]`; tables `[rows, heads N]`.
-    fn glimpse_weights(
-        ta: FloatTensor<Self>,
-        tb: FloatTensor<Self>,
-        a_rows: IntTensor<Self>,
-        b_rows: IntTensor<Self>,
-        feasible: FloatTensor<Self>,
-    ) -> FloatTensor<Self>;
-    /// The gradients of both tables of [`FusedOps::glimpse_weights`] from its
-    /// output `p` and the output's gradient: `[ra + rb, heads N]`, table a's
-    /// `ra` rows first. Each query's scores' gradient `ds = p (dp - sum p dp)`
-    /// is summed into the two rows it read.
-    fn glimpse_weights_backward(
-        p: FloatTensor<Self>,
-        grad: FloatTensor<Self>,
-        a_rows: IntTensor<Self>,
-        b_rows: IntTensor<Self>,
-        ra: usize,
-        rb: usize,
     ) -> FloatTensor<Self>;
     /// The batch of matrix products `op(a) op(b)` over the last two
     /// dimensions of two tensors with the same leading (batch) dimensions,
@@ -117,24 +88,6 @@ pub fn masked_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, clip
         x.into_dispatch(),
         allowed.into_dispatch(),
         clip,
-    ))
-}
-
-/// [`FusedOps::glimpse_weights`] on tensors (flex devices only: see [`available`]).
-/// ta [RA, heads N], tb [RB, heads N], a_rows / b_rows [B Q], feasible [B, Q, N] -> [B, heads, Q, N]
-pub fn glimpse_weights(
-    ta: Tensor<2>,
-    tb: Tensor<2>,
-    a_rows: Tensor<1, Int>,
-    b_rows: Tensor<1, Int>,
-    feasible: Tensor<3>,
-) -> Tensor<4> {
-    Tensor::from_dispatch(<Dispatch as FusedOps>::glimpse_weights(
-        ta.into_dispatch(),
-        tb.into_dispatch(),
-        a_rows.into_dispatch(),
-        b_rows.into_dispatch(),
-        feasible.into_dispatch(),
     ))
 }
 
@@ -222,6 +175,9 @@ fn allowed_rows(dims: &[usize], allowed_dims: &[usize]) -> Vec<usize> {
 /// for the baseline CPU and for AVX2 with FMA (picked at run time).
 pub mod kernels;
 
+/// The pointer decoders' policy over the feasible nodes only, forward and backward.
+pub mod pointer;
+
 impl FusedOps for Flex {
     fn masked_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>) -> FloatTensor<Self> {
         let ((dims, mut y), (adims, a)) = (owned(x), values(&allowed));
@@ -256,47 +212,6 @@ impl FusedOps for Flex {
         let rows = allowed_rows(&dims, &adims);
         kernels::log_softmax_backward(&l, &x, &a, &rows, dims[dims.len() - 1], clip, g.storage_mut::<f32>());
         g
-    }
-
-    fn glimpse_weights(
-        ta: FloatTensor<Self>,
-        tb: FloatTensor<Self>,
-        a_rows: IntTensor<Self>,
-        b_rows: IntTensor<Self>,
-        feasible: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        let ((adims, ta), (_, tb), (fdims, f)) = (values(&ta), values(&tb), values(&feasible));
-        let [batch, queries, n] = fdims[..] else {
-            panic!("feasible is [B, Q, N], not {fdims:?}")
-        };
-        let heads = adims[1] / n;
-        let dims = [batch, heads, queries, n];
-        let mut p = vec![0f32; dims.iter().product()];
-        let (a_rows, b_rows) = (indices(&a_rows), indices(&b_rows));
-        assert_eq!(a_rows.len(), batch * queries, "one a row per query");
-        assert_eq!(b_rows.len(), batch * queries, "one b row per query");
-        kernels::glimpse_weights(&ta, &tb, &a_rows, &b_rows, &f, dims, &mut p);
-        tensor(p, &dims)
-    }
-
-    fn glimpse_weights_backward(
-        p: FloatTensor<Self>,
-        grad: FloatTensor<Self>,
-        a_rows: IntTensor<Self>,
-        b_rows: IntTensor<Self>,
-        ra: usize,
-        rb: usize,
-    ) -> FloatTensor<Self> {
-        let ((dims, p), (gdims, g)) = (values(&p), values(&grad));
-        assert_eq!(dims, gdims, "gradient of the glimpse weights' shape");
-        let [_, heads, queries, n] = dims[..] else {
-            panic!("glimpse weights are [B, heads, Q, N], not {dims:?}")
-        };
-        let mut out = vec![0f32; (ra + rb) * heads * n];
-        let (da, db) = out.split_at_mut(ra * heads * n);
-        let (a_rows, b_rows) = (indices(&a_rows), indices(&b_rows));
-        kernels::glimpse_weights_backward(&p, &g, &a_rows, &b_rows, [heads, queries, n], da, db);
-        tensor(out, &[ra + rb, heads * n])
     }
 
     fn matmul(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self> {
@@ -420,73 +335,6 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
     ) -> FloatTensor<Self> {
         unimplemented!("second derivatives of the fused log-softmax are not needed")
     }
-    fn glimpse_weights(
-        ta: FloatTensor<Self>,
-        tb: FloatTensor<Self>,
-        a_rows: IntTensor<Self>,
-        b_rows: IntTensor<Self>,
-        feasible: FloatTensor<Self>,
-    ) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct GlimpseBackward;
-
-        impl<B: Backend + FusedOps> Backward<B, 2> for GlimpseBackward {
-            /// The weights p, both tables' row indices and row counts.
-            type State = (FloatTensor<B>, IntTensor<B>, IntTensor<B>, usize, usize);
-
-            fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
-                let [pa, pb] = ops.parents;
-                let grad = grads.consume::<B>(&ops.node);
-                let (p, a_rows, b_rows, ra, rb) = ops.state;
-                let both = B::glimpse_weights_backward(p, grad, a_rows, b_rows, ra, rb);
-                let rows = |r: std::ops::Range<usize>| B::float_slice(both.clone(), &[Slice::from(r)]);
-                if let Some(pa) = pa {
-                    grads.register::<B>(pa.id, rows(0..ra));
-                }
-                if let Some(pb) = pb {
-                    grads.register::<B>(pb.id, rows(ra..ra + rb));
-                }
-            }
-        }
-
-        let feasible = feasible.into_primitive();
-        let (ra, rb) = (ta.primitive().shape()[0], tb.primitive().shape()[0]);
-        match GlimpseBackward
-            .prepare::<C>([ta.node(), tb.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => {
-                let p = B::glimpse_weights(
-                    ta.into_primitive(),
-                    tb.into_primitive(),
-                    a_rows.clone(),
-                    b_rows.clone(),
-                    feasible,
-                );
-                prep.finish((p.clone(), a_rows, b_rows, ra, rb), p)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(B::glimpse_weights(
-                ta.into_primitive(),
-                tb.into_primitive(),
-                a_rows,
-                b_rows,
-                feasible,
-            )),
-        }
-    }
-
-    fn glimpse_weights_backward(
-        _: FloatTensor<Self>,
-        _: FloatTensor<Self>,
-        _: IntTensor<Self>,
-        _: IntTensor<Self>,
-        _: usize,
-        _: usize,
-    ) -> FloatTensor<Self> {
-        unimplemented!("second derivatives of the fused glimpse are not needed")
-    }
-
     fn matmul(a: FloatTensor<Self>, b: FloatTensor<Self>, ta: bool, tb: bool) -> FloatTensor<Self> {
         #[derive(Debug)]
         struct MatmulBackward;

@@ -1,0 +1,461 @@
+//! The pointer operation's forward and backward passes on plain slices.
+//!
+//! Layout: the compatibility tables come in head-major rows ([rows, heads, N],
+//! as the inference decoder reads them) and the values as [B, heads, N, dk];
+//! here both are turned node-major first ([rows, N, heads] and [B, N, d]),
+//! so that one feasible node's eight heads are one vector: its glimpse
+//! weights are one product of two table rows, the tables' gradients one add,
+//! its value row one contiguous d. Gradients are gathered node-major and
+//! turned back at the end. Each pass is compiled for the baseline CPU and
+//! for AVX2 with FMA (picked at run time); the default shape (8 heads of 16)
+//! is inlined with its sizes as constants.
+
+use super::{Dims, Saved};
+use crate::model::fastmath::{dot, exp_in_place, log_sum_exp, scaled_tanh_in_place};
+
+/// The inputs as slices.
+pub(super) struct Slices<'a> {
+    pub ta: &'a [f32],
+    pub tb: &'a [f32],
+    pub v: &'a [f32],
+    pub keys: &'a [f32],
+    pub bias: &'a [f32],
+    pub a_rows: &'a [usize],
+    pub b_rows: &'a [usize],
+    pub feasible: &'a [f32],
+    pub dims: Dims,
+    pub clip: f32,
+}
+
+/// The gradients' buffers, zeroed, each the shape of its input.
+pub(super) struct Grads {
+    pub ta: Vec<f32>,
+    pub tb: Vec<f32>,
+    pub v: Vec<f32>,
+    pub keys: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+/// The indices j with `f[j] > 0`, into `list`.
+#[inline(always)]
+fn gather_feasible(f: &[f32], list: &mut Vec<usize>) {
+    list.clear();
+    for (j, &a) in f.iter().enumerate() {
+        if a > 0.0 {
+            list.push(j);
+        }
+    }
+}
+
+/// [rows, N, heads] from a head-major table [rows, heads, N]: each (row,
+/// head) shifted by its maximum and exponentiated.
+fn node_major_exp(table: &[f32], n: usize, heads: usize) -> Vec<f32> {
+    let mut out = vec![0f32; table.len()];
+    for (src, dst) in table.chunks_exact(heads * n).zip(out.chunks_exact_mut(heads * n)) {
+        for (h, row) in src.chunks_exact(n).enumerate() {
+            let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+            for (j, &v) in row.iter().enumerate() {
+                dst[j * heads + h] = v - max;
+            }
+        }
+    }
+    exp_in_place(&mut out);
+    out
+}
+
+/// [rows, heads, N] from [rows, N, heads] (the tables' gradients back to their layout).
+fn head_major(t: &[f32], n: usize, heads: usize) -> Vec<f32> {
+    let mut out = vec![0f32; t.len()];
+    for (src, dst) in t.chunks_exact(heads * n).zip(out.chunks_exact_mut(heads * n)) {
+        for j in 0..n {
+            for h in 0..heads {
+                dst[h * n + j] = src[j * heads + h];
+            }
+        }
+    }
+    out
+}
+
+/// [B, N, heads, dk] from [B, heads, N, dk], or back with `to_nodes` false.
+fn swap_heads_nodes(v: &[f32], n: usize, heads: usize, dk: usize, to_nodes: bool) -> Vec<f32> {
+    let mut out = vec![0f32; v.len()];
+    for (src, dst) in v.chunks_exact(heads * n * dk).zip(out.chunks_exact_mut(heads * n * dk)) {
+        for h in 0..heads {
+            for j in 0..n {
+                let (hm, nm) = ((h * n + j) * dk, (j * heads + h) * dk);
+                let (from, to) = if to_nodes { (hm, nm) } else { (nm, hm) };
+                dst[to..to + dk].copy_from_slice(&src[from..from + dk]);
+            }
+        }
+    }
+    out
+}
+
+/// y += a x.
+#[inline(always)]
+fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
+    for (y, &x) in y.iter_mut().zip(x) {
+        *y += a * x;
+    }
+}
+
+/// out = sum_i w[i ws] rows[list_i] over the nodes of `list`, where node
+/// j's row is `rows[j * stride..][..out.len()]` and `ws` the weights' stride.
+/// Column blocks of fixed width, each summed in registers over all nodes
+/// (two sets of accumulators, even and odd nodes, so consecutive adds do not
+/// wait on each other): accumulating into `out` in memory node by node
+/// chains every add through a store (measured: the node-major glimpse that
+/// way was slower than head-major with this).
+#[inline(always)]
+fn weighted_rows(w: &[f32], ws: usize, list: &[usize], rows: &[f32], stride: usize, out: &mut [f32]) {
+    let width = out.len();
+    let mut c = 0;
+    while c + 32 <= width {
+        weighted_block::<32>(w, ws, list, rows, stride, c, &mut out[c..c + 32]);
+        c += 32;
+    }
+    if c + 16 <= width {
+        weighted_block::<16>(w, ws, list, rows, stride, c, &mut out[c..c + 16]);
+        c += 16;
+    }
+    if c + 8 <= width {
+        weighted_block::<8>(w, ws, list, rows, stride, c, &mut out[c..c + 8]);
+        c += 8;
+    }
+    for (k, o) in out.iter_mut().enumerate().skip(c) {
+        *o = list
+            .iter()
+            .enumerate()
+            .map(|(i, &j)| w[i * ws] * rows[j * stride + k])
+            .sum();
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn weighted_block<const W: usize>(
+    w: &[f32],
+    ws: usize,
+    list: &[usize],
+    rows: &[f32],
+    stride: usize,
+    c: usize,
+    out: &mut [f32],
+) {
+    let row = |j: usize| -> &[f32; W] { rows[j * stride + c..][..W].try_into().expect("a block of W") };
+    let (mut a0, mut a1) = ([0f32; W], [0f32; W]);
+    let pairs = list.len() / 2;
+    for i in 0..pairs {
+        let (w0, w1) = (w[2 * i * ws], w[(2 * i + 1) * ws]);
+        let (r0, r1) = (row(list[2 * i]), row(list[2 * i + 1]));
+        for k in 0..W {
+            a0[k] += w0 * r0[k];
+            a1[k] += w1 * r1[k];
+        }
+    }
+    if list.len() % 2 == 1 {
+        let i = list.len() - 1;
+        let (wi, r) = (w[i * ws], row(list[i]));
+        for k in 0..W {
+            a0[k] += wi * r[k];
+        }
+    }
+    for (o, (x, y)) in out.iter_mut().zip(a0.iter().zip(&a1)) {
+        *o = x + y;
+    }
+}
+
+/// `out[h] = a_h . b_h` for each head's slice of dk in rows a and b of d.
+#[inline(always)]
+fn head_dots(a: &[f32], b: &[f32], heads: usize, dk: usize, avx2: bool, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 && heads == 8 && dk == 16 {
+        // SAFETY: `avx2` says the CPU has AVX2 and FMA (see `backward`).
+        unsafe { head_dots_8x16_avx2_fma(a, b, out) };
+        return;
+    }
+    let _ = avx2;
+    for (h, o) in out.iter_mut().enumerate().take(heads) {
+        let (a, b) = (&a[h * dk..][..dk], &b[h * dk..][..dk]);
+        *o = a.iter().zip(b).map(|(x, y)| x * y).sum();
+    }
+}
+
+/// [`head_dots`] for 8 heads of 16 on AVX2 with FMA: each head's 16
+/// products folded to 8 lanes, then one transposing tree of horizontal adds
+/// gives all eight sums in one vector (the compiler kept such dots scalar).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn head_dots_8x16_avx2_fma(a: &[f32], b: &[f32], out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    assert!(a.len() >= 128 && b.len() >= 128 && out.len() >= 8);
+    // SAFETY: loads of 8 within the first 128 floats of a and b, one store of 8 into out: in bounds by the assert.
+    unsafe {
+        let s: [__m256; 8] = std::array::from_fn(|h| {
+            let (pa, pb) = (a.as_ptr().add(h * 16), b.as_ptr().add(h * 16));
+            _mm256_fmadd_ps(
+                _mm256_loadu_ps(pa.add(8)),
+                _mm256_loadu_ps(pb.add(8)),
+                _mm256_mul_ps(_mm256_loadu_ps(pa), _mm256_loadu_ps(pb)),
+            )
+        });
+        let (t0, t1) = (_mm256_hadd_ps(s[0], s[1]), _mm256_hadd_ps(s[2], s[3]));
+        let (t2, t3) = (_mm256_hadd_ps(s[4], s[5]), _mm256_hadd_ps(s[6], s[7]));
+        let (u0, u1) = (_mm256_hadd_ps(t0, t1), _mm256_hadd_ps(t2, t3));
+        // u0 = [s0..s3 over lanes 0-3 | s0..s3 over lanes 4-7], u1 the same for s4..s7.
+        let sums = _mm256_add_ps(
+            _mm256_permute2f128_ps(u0, u1, 0x20),
+            _mm256_permute2f128_ps(u0, u1, 0x31),
+        );
+        _mm256_storeu_ps(out.as_mut_ptr(), sums);
+    }
+}
+
+/// Whether the CPU runs [`head_dots_8x16_avx2_fma`].
+fn has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// log pi into `l` (prefilled with MASKED) and what backward needs into `saved`.
+pub(super) fn forward(x: &Slices, l: &mut [f32], saved: &mut Saved) {
+    let Dims { n, heads, d, .. } = x.dims;
+    let (ea, eb) = (node_major_exp(x.ta, n, heads), node_major_exp(x.tb, n, heads));
+    let v = swap_heads_nodes(x.v, n, heads, d / heads, true);
+    let feasible_total = x.feasible.iter().filter(|&&a| a > 0.0).count();
+    saved.p.reserve_exact(heads * feasible_total);
+    forward_pass(
+        x,
+        &Layouts {
+            ea: &ea,
+            eb: &eb,
+            v: &v,
+        },
+        l,
+        saved,
+    );
+}
+
+/// The node-major inputs.
+struct Layouts<'a> {
+    /// [RA, N, heads], [RB, N, heads]: the tables' exponentials.
+    ea: &'a [f32],
+    eb: &'a [f32],
+    /// [B, N, d]
+    v: &'a [f32],
+}
+
+/// The default shape (8 heads, d 128) with its sizes as constants, so that
+/// the per-node loops over heads and head widths unroll into vectors.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn forward_pass(x: &Slices, y: &Layouts, l: &mut [f32], saved: &mut Saved) {
+    let Dims { heads, d, .. } = x.dims;
+    if heads == 8 && d == 128 {
+        forward_inline(x, y, l, saved, 8, 128);
+    } else {
+        forward_inline(x, y, l, saved, heads, d);
+    }
+}
+
+#[inline(always)]
+fn forward_inline(x: &Slices, y: &Layouts, l: &mut [f32], saved: &mut Saved, heads: usize, d: usize) {
+    let Dims { queries, n, .. } = x.dims;
+    let dk = d / heads;
+    let (mut list, mut z, mut buf) = (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+    let (mut total, mut exact) = (vec![0f32; heads], Vec::with_capacity(n));
+    for (r, lrow) in l.chunks_exact_mut(n).enumerate() {
+        let b = r / queries;
+        gather_feasible(&x.feasible[r * n..][..n], &mut list);
+        let nf = list.len();
+        if nf == 0 {
+            continue;
+        }
+        let start = saved.p.len();
+        saved.p.resize(start + nf * heads, 0.0);
+        let w = &mut saved.p[start..][..nf * heads];
+        let total = &mut total[..heads];
+        total.iter_mut().for_each(|t| *t = 0.0);
+        let (a, b_row) = (x.a_rows[r], x.b_rows[r]);
+        for (wi, &j) in w.chunks_exact_mut(heads).zip(&list) {
+            let (ra, rb) = (
+                &y.ea[(a * n + j) * heads..][..heads],
+                &y.eb[(b_row * n + j) * heads..][..heads],
+            );
+            for h in 0..heads {
+                wi[h] = ra[h] * rb[h];
+                total[h] += wi[h];
+            }
+        }
+        for (h, t) in total.iter_mut().enumerate() {
+            if *t <= 1e-20 {
+                // The two rows' shifts are far from this query's maximum: its exact scores.
+                let (ia, ib) = ((a * heads + h) * n, (b_row * heads + h) * n);
+                exact.clear();
+                exact.extend(list.iter().map(|&j| x.ta[ia + j] + x.tb[ib + j]));
+                let max = exact.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+                exact.iter_mut().for_each(|v| *v -= max);
+                exp_in_place(&mut exact);
+                *t = exact.iter().sum();
+                for (wi, &e) in w.chunks_exact_mut(heads).zip(&exact) {
+                    wi[h] = e;
+                }
+            }
+            *t = 1.0 / *t;
+        }
+        for wi in w.chunks_exact_mut(heads) {
+            for h in 0..heads {
+                wi[h] *= total[h];
+            }
+        }
+        let g = &mut saved.glimpse[r * d..][..d];
+        let v = &y.v[b * n * d..][..n * d];
+        for h in 0..heads {
+            weighted_rows(&w[h..], heads, &list, &v[h * dk..], d, &mut g[h * dk..][..dk]);
+        }
+        z.clear();
+        for &j in &list {
+            z.push(dot(g, &x.keys[(b * n + j) * d..][..d]) + x.bias[b * n + j]);
+        }
+        if x.clip > 0.0 {
+            scaled_tanh_in_place(&mut z, x.clip);
+        }
+        let lse = log_sum_exp(&z, &mut buf);
+        saved.lse[r] = lse;
+        for (&z, &j) in z.iter().zip(&list) {
+            lrow[j] = z - lse;
+        }
+    }
+}
+
+/// The five gradients from log pi `l`, what forward saved, and `dl`.
+pub(super) fn backward(x: &Slices, l: &[f32], saved: &Saved, dl: &[f32], out: &mut Grads) {
+    let Dims { n, heads, d, .. } = x.dims;
+    let dk = d / heads;
+    let v = swap_heads_nodes(x.v, n, heads, dk, true);
+    // Node-major gradients of the tables and values, turned back below.
+    let (mut gta, mut gtb, mut gv) = (vec![0f32; x.ta.len()], vec![0f32; x.tb.len()], vec![0f32; v.len()]);
+    let mut node = NodeGrads {
+        ta: &mut gta,
+        tb: &mut gtb,
+        v: &mut gv,
+        keys: &mut out.keys,
+        bias: &mut out.bias,
+    };
+    backward_pass(x, &v, l, saved, dl, &mut node, has_avx2_fma());
+    out.ta = head_major(&gta, n, heads);
+    out.tb = head_major(&gtb, n, heads);
+    out.v = swap_heads_nodes(&gv, n, heads, dk, false);
+}
+
+/// The gradients as the backward pass accumulates them: tables [rows, N,
+/// heads] and values [B, N, d] node-major, keys and bias as their inputs.
+struct NodeGrads<'a> {
+    ta: &'a mut [f32],
+    tb: &'a mut [f32],
+    v: &'a mut [f32],
+    keys: &'a mut [f32],
+    bias: &'a mut [f32],
+}
+
+/// As [`forward_pass`]: the default shape with constant sizes.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn backward_pass(x: &Slices, v: &[f32], l: &[f32], saved: &Saved, dl: &[f32], out: &mut NodeGrads, avx2: bool) {
+    let Dims { heads, d, .. } = x.dims;
+    if heads == 8 && d == 128 {
+        backward_inline(x, v, l, saved, dl, out, 8, 128, avx2);
+    } else {
+        backward_inline(x, v, l, saved, dl, out, heads, d, avx2);
+    }
+}
+
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn backward_inline(
+    x: &Slices,
+    v: &[f32],
+    l: &[f32],
+    saved: &Saved,
+    dl: &[f32],
+    out: &mut NodeGrads,
+    heads: usize,
+    d: usize,
+    avx2: bool,
+) {
+    let Dims { queries, n, .. } = x.dims;
+    let dk = d / heads;
+    let (mut list, mut du, mut dp) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n * heads),
+    );
+    let (mut dg, mut c) = (vec![0f32; d], vec![0f32; heads]);
+    let mut start = 0;
+    for r in 0..l.len() / n {
+        let b = r / queries;
+        gather_feasible(&x.feasible[r * n..][..n], &mut list);
+        let nf = list.len();
+        if nf == 0 {
+            continue;
+        }
+        let (lrow, dlrow) = (&l[r * n..][..n], &dl[r * n..][..n]);
+        // dz = dl - p sum dl, then through C tanh.
+        du.clear();
+        let mut sum_dl = 0.0;
+        for &j in &list {
+            du.push(lrow[j]);
+            sum_dl += dlrow[j];
+        }
+        exp_in_place(&mut du);
+        let lse = saved.lse[r];
+        for (du, &j) in du.iter_mut().zip(&list) {
+            let dz = dlrow[j] - *du * sum_dl;
+            *du = if x.clip > 0.0 {
+                let t = (lrow[j] + lse) / x.clip;
+                dz * x.clip * (1.0 - t * t)
+            } else {
+                dz
+            };
+        }
+        // Through the logits u_j = g . keys_j + bias_j.
+        let g = &saved.glimpse[r * d..][..d];
+        weighted_rows(&du, 1, &list, &x.keys[b * n * d..][..n * d], d, &mut dg);
+        for (&du, &j) in du.iter().zip(&list) {
+            axpy(du, g, &mut out.keys[(b * n + j) * d..][..d]);
+            out.bias[b * n + j] += du;
+        }
+        // Through the glimpse: dp_hj = dg_h . v_hj, dv_hj += p_hj dg_h.
+        let w = &saved.p[start..][..nf * heads];
+        dp.resize(nf * heads, 0.0);
+        let c = &mut c[..heads];
+        c.iter_mut().for_each(|c| *c = 0.0);
+        for ((wi, dpi), &j) in w.chunks_exact(heads).zip(dp.chunks_exact_mut(heads)).zip(&list) {
+            let row = (b * n + j) * d;
+            head_dots(&dg, &v[row..][..d], heads, dk, avx2, dpi);
+            let dv = &mut out.v[row..][..d];
+            for h in 0..heads {
+                axpy(wi[h], &dg[h * dk..][..dk], &mut dv[h * dk..][..dk]);
+                c[h] += wi[h] * dpi[h];
+            }
+        }
+        // Through each head's softmax into both tables' rows: ds = p (dp - sum p dp).
+        let (a, b_row) = (x.a_rows[r], x.b_rows[r]);
+        for ((wi, dpi), &j) in w.chunks_exact(heads).zip(dp.chunks_exact(heads)).zip(&list) {
+            let ta = &mut out.ta[(a * n + j) * heads..][..heads];
+            for h in 0..heads {
+                ta[h] += wi[h] * (dpi[h] - c[h]);
+            }
+            let tb = &mut out.tb[(b_row * n + j) * heads..][..heads];
+            for h in 0..heads {
+                tb[h] += wi[h] * (dpi[h] - c[h]);
+            }
+        }
+        start += nf * heads;
+    }
+}
