@@ -5,8 +5,8 @@
 //! Why: composed of the glimpse weights, two batched products and the
 //! clipped log-softmax, each query costs the same over all N nodes, though
 //! only its feasible ones carry weight: at a step of a PDP tour the unvisited
-//! pickups and the deliveries of picked-up pairs, about 3/8 of N averaged
-//! over a tour. Here each query gathers its feasible nodes once and every
+//! pickups and the deliveries of picked-up pairs: averaged over a tour, a
+//! third of N for random tours, 3/8 for tours that take every pickup first. Here each query gathers its feasible nodes once and every
 //! product, exponential and gradient runs over them alone; nothing of size
 //! [B, heads, Q, N] is built. Measured (README, "Speed"): about 8 % off
 //! the pdp80 learner step, nothing at pdp20, 30 % less memory: the per-node
