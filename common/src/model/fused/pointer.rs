@@ -5,13 +5,13 @@
 //! Why: composed of the glimpse weights, two batched products and the
 //! clipped log-softmax, each query costs the same over all N nodes, though
 //! only its feasible ones carry weight: at a step of a PDP tour the unvisited
-//! pickups and the deliveries of picked-up pairs: averaged over a tour, a
-//! third of N for random tours, 3/8 for tours that take every pickup first. Here each query gathers its feasible nodes once and every
+//! pickups and the deliveries of picked-up pairs, averaged over a tour a
+//! third of N for random tours and 3/8 for tours that take every pickup
+//! first. Here each query gathers its feasible nodes once and every
 //! product, exponential and gradient runs over them alone; nothing of size
-//! [B, heads, Q, N] is built. Measured (README, "Speed"): about 8 % off
-//! the pdp80 learner step, nothing at pdp20, 30 % less memory: the per-node
-//! work has far fewer multiply-adds than the dense products but runs well
-//! below gemm's efficiency.
+//! [B, heads, Q, N] is built. Measured (README, "Speed"): about 12 % off
+//! the pdp80 learner step and 3 % off pdp20's, 30 % less memory: far fewer
+//! multiply-adds than the dense products, though not at gemm's efficiency.
 //!
 //! The maths, per query (instance b, table rows a and b', feasible set F);
 //! it is [`crate::model::decoder::PointerDecoder::log_probs`] term by term:

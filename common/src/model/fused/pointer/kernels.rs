@@ -36,15 +36,18 @@ pub(super) struct Grads {
     pub bias: Vec<f32>,
 }
 
-/// The indices j with `f[j] > 0`, into `list`.
+/// The indices j with `f[j] > 0`, into `list`. Branch-free: every index is
+/// written and the count moves on only for feasible ones, since a mask row
+/// is too irregular for the branch predictor.
 #[inline(always)]
 fn gather_feasible(f: &[f32], list: &mut Vec<usize>) {
-    list.clear();
+    list.resize(f.len(), 0);
+    let mut count = 0;
     for (j, &a) in f.iter().enumerate() {
-        if a > 0.0 {
-            list.push(j);
-        }
+        list[count] = j;
+        count += (a > 0.0) as usize;
     }
+    list.truncate(count);
 }
 
 /// [rows, N, heads] from a head-major table [rows, heads, N]: each (row,
@@ -91,11 +94,29 @@ fn swap_heads_nodes(v: &[f32], n: usize, heads: usize, dk: usize, to_nodes: bool
     out
 }
 
-/// y += a x.
+/// y += a x. Rows of the default head width (16) and model width (128) go
+/// through a local copy of x: the compiler could not rule out that y
+/// overlaps x (both reached through other buffers) and unrolled the head's
+/// update into 16 scalar multiply-adds in order.
 #[inline(always)]
 fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
-    for (y, &x) in y.iter_mut().zip(x) {
-        *y += a * x;
+    if x.len() == 16 {
+        axpy_fixed::<16>(a, x, y);
+    } else if x.len() == 128 {
+        axpy_fixed::<128>(a, x, y);
+    } else {
+        for (y, &x) in y.iter_mut().zip(x) {
+            *y += a * x;
+        }
+    }
+}
+
+#[inline(always)]
+fn axpy_fixed<const W: usize>(a: f32, x: &[f32], y: &mut [f32]) {
+    let x: [f32; W] = x.try_into().expect("W values");
+    let y: &mut [f32; W] = y.try_into().expect("W values");
+    for k in 0..W {
+        y[k] += a * x[k];
     }
 }
 
@@ -283,14 +304,31 @@ fn forward_inline(x: &Slices, y: &Layouts, l: &mut [f32], saved: &mut Saved, hea
         let total = &mut total[..heads];
         total.iter_mut().for_each(|t| *t = 0.0);
         let (a, b_row) = (x.a_rows[r], x.b_rows[r]);
-        for (wi, &j) in w.chunks_exact_mut(heads).zip(&list) {
-            let (ra, rb) = (
+        let row = |j: usize| {
+            (
                 &y.ea[(a * n + j) * heads..][..heads],
                 &y.eb[(b_row * n + j) * heads..][..heads],
-            );
-            for h in 0..heads {
-                wi[h] = ra[h] * rb[h];
-                total[h] += wi[h];
+            )
+        };
+        if heads == 8 {
+            // A local sum, as in `axpy`: one vector per node, not eight scalars in order.
+            let mut sum = [0f32; 8];
+            for (wi, &j) in w.chunks_exact_mut(8).zip(&list) {
+                let (ra, rb) = row(j);
+                let prod: [f32; 8] = std::array::from_fn(|h| ra[h] * rb[h]);
+                wi.copy_from_slice(&prod);
+                for h in 0..8 {
+                    sum[h] += prod[h];
+                }
+            }
+            total.copy_from_slice(&sum);
+        } else {
+            for (wi, &j) in w.chunks_exact_mut(heads).zip(&list) {
+                let (ra, rb) = row(j);
+                for h in 0..heads {
+                    wi[h] = ra[h] * rb[h];
+                    total[h] += wi[h];
+                }
             }
         }
         for (h, t) in total.iter_mut().enumerate() {
@@ -309,9 +347,10 @@ fn forward_inline(x: &Slices, y: &Layouts, l: &mut [f32], saved: &mut Saved, hea
             }
             *t = 1.0 / *t;
         }
+        let inv = &*total;
         for wi in w.chunks_exact_mut(heads) {
             for h in 0..heads {
-                wi[h] *= total[h];
+                wi[h] *= inv[h];
             }
         }
         let g = &mut saved.glimpse[r * d..][..d];
@@ -447,13 +486,28 @@ fn backward_inline(
         // Through each head's softmax into both tables' rows: ds = p (dp - sum p dp).
         let (a, b_row) = (x.a_rows[r], x.b_rows[r]);
         for ((wi, dpi), &j) in w.chunks_exact(heads).zip(dp.chunks_exact(heads)).zip(&list) {
-            let ta = &mut out.ta[(a * n + j) * heads..][..heads];
-            for h in 0..heads {
-                ta[h] += wi[h] * (dpi[h] - c[h]);
-            }
-            let tb = &mut out.tb[(b_row * n + j) * heads..][..heads];
-            for h in 0..heads {
-                tb[h] += wi[h] * (dpi[h] - c[h]);
+            let (ta, tb) = (
+                &mut out.ta[(a * n + j) * heads..][..heads],
+                &mut out.tb[(b_row * n + j) * heads..][..heads],
+            );
+            if heads == 8 {
+                // Local copies, as in `axpy`: one vector each, not eight scalars in order.
+                let (w, dp, c): ([f32; 8], [f32; 8], [f32; 8]) = (
+                    wi.try_into().expect("8 heads"),
+                    dpi.try_into().expect("8 heads"),
+                    (&*c).try_into().expect("8 heads"),
+                );
+                let ds: [f32; 8] = std::array::from_fn(|h| w[h] * (dp[h] - c[h]));
+                for h in 0..8 {
+                    ta[h] += ds[h];
+                    tb[h] += ds[h];
+                }
+            } else {
+                for h in 0..heads {
+                    let ds = wi[h] * (dpi[h] - c[h]);
+                    ta[h] += ds;
+                    tb[h] += ds;
+                }
             }
         }
         start += nf * heads;
