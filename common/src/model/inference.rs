@@ -34,7 +34,7 @@
 //! every variant, mixture and start.
 
 use super::config::Mixture;
-use super::fastmath::{dot, exp_in_place, log_sum_exp, scaled_tanh_in_place, sum};
+use super::fastmath::{dot, exp_in_place, log_sum_exp, scaled_tanh_in_place, sum, weighted_rows};
 use crate::instance::role_of;
 
 /// One pointer decoder's per-instance inputs for a batch, flattened row-major.
@@ -167,7 +167,8 @@ impl<'a> PointerTables<'a> {
                     *w = sa[j] + sb[j];
                 }
                 shift_exp(&mut s.weights);
-                weighted_rows(&s.weights, 1.0 / sum(&s.weights), feasible, v, out);
+                weighted_rows(&s.weights, 1, feasible, v, out.len(), out);
+                scale(out, 1.0 / sum(&s.weights));
             }
         }
         // Plain loops rather than iterator adaptors here and below: `extend`
@@ -280,6 +281,14 @@ fn max_of(x: &[f32]) -> f32 {
     max
 }
 
+/// x <- a x.
+#[inline(always)]
+fn scale(x: &mut [f32], a: f32) {
+    for v in x.iter_mut() {
+        *v *= a;
+    }
+}
+
 /// log(1 + e^x), stably.
 fn softplus(x: f32) -> f32 {
     x.max(0.0) + (-x.abs()).exp().ln_1p()
@@ -314,7 +323,8 @@ fn table_glimpse(ra: &[f32], rb: &[f32], feasible: &[usize], v: &[f32], out: &mu
                 *w = ra[j] * rb[j];
             }
             let total = sum(&w);
-            weighted_rows(&w, 1.0 / total, feasible, v, out);
+            weighted_rows(&w, 1, feasible, v, out.len(), out);
+            scale(out, 1.0 / total);
             total
         }
     }
@@ -408,37 +418,6 @@ fn table_glimpse_16_avx2_fma(ra: &[f32], rb: &[f32], feasible: &[usize], v: &[f3
         );
     }
     total
-}
-
-/// out = scale * sum_i w_i rows[i] for the rows `rows` of `v` ([N, out.len()]).
-///
-/// Eight channels at a time in a local accumulator, which stays in a
-/// register across the rows; accumulating into `out` itself made every row a
-/// store and a reload of it, and that memory round trip bounded the loop.
-#[inline(always)]
-fn weighted_rows(w: &[f32], scale: f32, rows: &[usize], v: &[f32], out: &mut [f32]) {
-    let dk = out.len();
-    let mut c = 0;
-    while c + 8 <= dk {
-        let mut acc = [0f32; 8];
-        for (&w, &j) in w.iter().zip(rows) {
-            let x = &v[j * dk + c..j * dk + c + 8];
-            for l in 0..8 {
-                acc[l] += w * x[l];
-            }
-        }
-        for l in 0..8 {
-            out[c + l] = scale * acc[l];
-        }
-        c += 8;
-    }
-    for (c, o) in out.iter_mut().enumerate().skip(c) {
-        let mut acc = 0.0;
-        for (&w, &j) in w.iter().zip(rows) {
-            acc += w * v[j * dk + c];
-        }
-        *o = scale * acc;
-    }
 }
 
 #[cfg(test)]

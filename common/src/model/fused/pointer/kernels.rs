@@ -11,7 +11,7 @@
 //! is inlined with its sizes as constants.
 
 use super::{Dims, Saved};
-use crate::model::fastmath::{dot, exp_in_place, log_sum_exp, scaled_tanh_in_place};
+use crate::model::fastmath::{dot, exp_in_place, log_sum_exp, scaled_tanh_in_place, weighted_rows};
 
 /// The inputs as slices.
 pub(super) struct Slices<'a> {
@@ -117,72 +117,6 @@ fn axpy_fixed<const W: usize>(a: f32, x: &[f32], y: &mut [f32]) {
     let y: &mut [f32; W] = y.try_into().expect("W values");
     for k in 0..W {
         y[k] += a * x[k];
-    }
-}
-
-/// out = sum_i w[i ws] rows[list_i] over the nodes of `list`, where node
-/// j's row is `rows[j * stride..][..out.len()]` and `ws` the weights' stride.
-/// Column blocks of fixed width, each summed in registers over all nodes
-/// (two sets of accumulators, even and odd nodes, so consecutive adds do not
-/// wait on each other): accumulating into `out` in memory node by node
-/// chains every add through a store (measured: the node-major glimpse that
-/// way was slower than head-major with this).
-#[inline(always)]
-fn weighted_rows(w: &[f32], ws: usize, list: &[usize], rows: &[f32], stride: usize, out: &mut [f32]) {
-    let width = out.len();
-    let mut c = 0;
-    while c + 32 <= width {
-        weighted_block::<32>(w, ws, list, rows, stride, c, &mut out[c..c + 32]);
-        c += 32;
-    }
-    if c + 16 <= width {
-        weighted_block::<16>(w, ws, list, rows, stride, c, &mut out[c..c + 16]);
-        c += 16;
-    }
-    if c + 8 <= width {
-        weighted_block::<8>(w, ws, list, rows, stride, c, &mut out[c..c + 8]);
-        c += 8;
-    }
-    for (k, o) in out.iter_mut().enumerate().skip(c) {
-        *o = list
-            .iter()
-            .enumerate()
-            .map(|(i, &j)| w[i * ws] * rows[j * stride + k])
-            .sum();
-    }
-}
-
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn weighted_block<const W: usize>(
-    w: &[f32],
-    ws: usize,
-    list: &[usize],
-    rows: &[f32],
-    stride: usize,
-    c: usize,
-    out: &mut [f32],
-) {
-    let row = |j: usize| -> &[f32; W] { rows[j * stride + c..][..W].try_into().expect("a block of W") };
-    let (mut a0, mut a1) = ([0f32; W], [0f32; W]);
-    let pairs = list.len() / 2;
-    for i in 0..pairs {
-        let (w0, w1) = (w[2 * i * ws], w[(2 * i + 1) * ws]);
-        let (r0, r1) = (row(list[2 * i]), row(list[2 * i + 1]));
-        for k in 0..W {
-            a0[k] += w0 * r0[k];
-            a1[k] += w1 * r1[k];
-        }
-    }
-    if list.len() % 2 == 1 {
-        let i = list.len() - 1;
-        let (wi, r) = (w[i * ws], row(list[i]));
-        for k in 0..W {
-            a0[k] += wi * r[k];
-        }
-    }
-    for (o, (x, y)) in out.iter_mut().zip(a0.iter().zip(&a1)) {
-        *o = x + y;
     }
 }
 
