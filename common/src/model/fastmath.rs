@@ -105,7 +105,7 @@ pub fn sum(x: &[f32]) -> f32 {
 #[inline(always)]
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+    if has_avx2_fma() {
         // SAFETY: the CPU has both features, checked just above.
         return unsafe { dot_avx2_fma(a, b) };
     }
@@ -182,6 +182,50 @@ pub fn masked_max(x: &[f32], mask: &[f32]) -> f32 {
     acc.iter().fold(tail, |a, &b| if b > a { b } else { a })
 }
 
+/// exp(x - row max) of every row of n in `table` (the pointer decoders'
+/// compatibility tables, for the inference decoder and the learner's kernels).
+#[inline(always)]
+pub fn exp_rows(table: &[f32], n: usize) -> Vec<f32> {
+    let mut e = table.to_vec();
+    for row in e.chunks_exact_mut(n) {
+        shift_exp(row);
+    }
+    e
+}
+
+/// x <- exp(x - max x).
+#[inline(always)]
+pub fn shift_exp(x: &mut [f32]) {
+    let max = max_of(x);
+    for v in x.iter_mut() {
+        *v -= max;
+    }
+    exp_in_place(x);
+}
+
+#[inline(always)]
+fn max_of(x: &[f32]) -> f32 {
+    let mut max = f32::NEG_INFINITY;
+    for &v in x {
+        max = max.max(v);
+    }
+    max
+}
+
+/// Whether this CPU has AVX2 and FMA, the features of this crate's
+/// hand-written kernels (the standard library caches the answer).
+#[inline(always)]
+pub fn has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// out = sum_i w[i ws] rows[list_i] over the nodes of `list`, where node
 /// j's row is `rows[j * stride..][..out.len()]` and `ws` the weights' stride.
 /// Column blocks of fixed width, each summed in registers over all nodes
@@ -204,12 +248,14 @@ pub fn weighted_rows(w: &[f32], ws: usize, list: &[usize], rows: &[f32], stride:
         weighted_block::<8>(w, ws, list, rows, stride, c, &mut out[c..c + 8]);
         c += 8;
     }
+    // Plain loops, not `map` and `sum`: the inference decoder inlines this
+    // into its multiversioned decode loop (see `inference`).
     for (k, o) in out.iter_mut().enumerate().skip(c) {
-        *o = list
-            .iter()
-            .enumerate()
-            .map(|(i, &j)| w[i * ws] * rows[j * stride + k])
-            .sum();
+        let mut acc = 0.0;
+        for (i, &j) in list.iter().enumerate() {
+            acc += w[i * ws] * rows[j * stride + k];
+        }
+        *o = acc;
     }
 }
 

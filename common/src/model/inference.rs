@@ -34,7 +34,7 @@
 //! every variant, mixture and start.
 
 use super::config::Mixture;
-use super::fastmath::{dot, exp_in_place, log_sum_exp, scaled_tanh_in_place, sum, weighted_rows};
+use super::fastmath::{dot, exp_rows, has_avx2_fma, log_sum_exp, scaled_tanh_in_place, shift_exp, sum, weighted_rows};
 use crate::instance::role_of;
 
 /// One pointer decoder's per-instance inputs for a batch, flattened row-major.
@@ -186,16 +186,6 @@ impl<'a> PointerTables<'a> {
     }
 }
 
-/// exp(x - row max) of every row of n in `table`.
-#[inline(always)]
-fn exp_rows(table: &[f32], n: usize) -> Vec<f32> {
-    let mut e = table.to_vec();
-    for row in e.chunks_exact_mut(n) {
-        shift_exp(row);
-    }
-    e
-}
-
 /// The policy on one instance: tables built, ready for any number of steps.
 pub struct InstanceDecoder<'a> {
     n_pairs: usize,
@@ -262,25 +252,6 @@ fn log_softmax(x: &mut [f32], buf: &mut Vec<f32>) {
     x.iter_mut().for_each(|v| *v -= lse);
 }
 
-/// x <- exp(x - max x).
-#[inline(always)]
-fn shift_exp(x: &mut [f32]) {
-    let max = max_of(x);
-    for v in x.iter_mut() {
-        *v -= max;
-    }
-    exp_in_place(x);
-}
-
-#[inline(always)]
-fn max_of(x: &[f32]) -> f32 {
-    let mut max = f32::NEG_INFINITY;
-    for &v in x {
-        max = max.max(v);
-    }
-    max
-}
-
 /// x <- a x.
 #[inline(always)]
 fn scale(x: &mut [f32], a: f32) {
@@ -311,7 +282,7 @@ fn log_add_exp(a: f32, b: f32) -> f32 {
 fn table_glimpse(ra: &[f32], rb: &[f32], feasible: &[usize], v: &[f32], out: &mut [f32]) -> f32 {
     match out.len() {
         #[cfg(target_arch = "x86_64")]
-        16 if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") => {
+        16 if has_avx2_fma() => {
             // SAFETY: the CPU has both features, checked just above.
             unsafe { table_glimpse_16_avx2_fma(ra, rb, feasible, v, out) }
         }
@@ -533,7 +504,7 @@ mod tests {
             run("dispatch", &|o| table_glimpse(&ra, &rb, &feasible, &v, o));
             run("fixed", &|o| table_glimpse_fixed::<16>(&ra, &rb, &feasible, &v, o));
             #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            if has_avx2_fma() {
                 run("avx2", &|o| unsafe {
                     table_glimpse_16_avx2_fma(&ra, &rb, &feasible, &v, o)
                 });

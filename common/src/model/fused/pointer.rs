@@ -192,15 +192,7 @@ impl Inputs {
     fn backward(&self, l: &FloatTensor<Flex>, saved: &Saved, grad: &FloatTensor<Flex>) -> [FloatTensor<Flex>; 5] {
         let Dims { batch, n, heads, d, .. } = self.dims();
         let (l, dl) = (values(l).1, values(grad).1);
-        // Tables and values: filled by the kernel in their own layout.
-        let mut g = Grads {
-            ta: Vec::new(),
-            tb: Vec::new(),
-            v: Vec::new(),
-            keys: vec![0.0; batch * n * d],
-            bias: vec![0.0; batch * n],
-        };
-        self.with_slices(|x| backward(x, &l, saved, &dl, &mut g));
+        let g = self.with_slices(|x| backward(x, &l, saved, &dl));
         let (ra, rb) = (self.ta.shape()[0], self.tb.shape()[0]);
         [
             tensor(g.ta, &[ra, heads * n]),
@@ -298,4 +290,4 @@ impl<C: CheckpointStrategy> PointerOps for Autodiff<Flex, C> {
 
 /// The forward and backward passes on plain slices.
 mod kernels;
-use kernels::{Grads, Slices, backward, forward};
+use kernels::{Slices, backward, forward};

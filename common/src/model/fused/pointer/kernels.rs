@@ -11,7 +11,9 @@
 //! is inlined with its sizes as constants.
 
 use super::{Dims, Saved};
-use crate::model::fastmath::{dot, exp_in_place, log_sum_exp, scaled_tanh_in_place, weighted_rows};
+use crate::model::fastmath::{
+    dot, exp_in_place, exp_rows, has_avx2_fma, log_sum_exp, scaled_tanh_in_place, shift_exp, weighted_rows,
+};
 
 /// The inputs as slices.
 pub(super) struct Slices<'a> {
@@ -27,7 +29,7 @@ pub(super) struct Slices<'a> {
     pub clip: f32,
 }
 
-/// The gradients' buffers, zeroed, each the shape of its input.
+/// The five gradients, each the shape (and layout) of its input.
 pub(super) struct Grads {
     pub ta: Vec<f32>,
     pub tb: Vec<f32>,
@@ -50,44 +52,18 @@ fn gather_feasible(f: &[f32], list: &mut Vec<usize>) {
     list.truncate(count);
 }
 
-/// [rows, N, heads] from a head-major table [rows, heads, N]: each (row,
-/// head) shifted by its maximum and exponentiated.
-fn node_major_exp(table: &[f32], n: usize, heads: usize) -> Vec<f32> {
-    let mut out = vec![0f32; table.len()];
-    for (src, dst) in table.chunks_exact(heads * n).zip(out.chunks_exact_mut(heads * n)) {
-        for (h, row) in src.chunks_exact(n).enumerate() {
-            let max = row.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-            for (j, &v) in row.iter().enumerate() {
-                dst[j * heads + h] = v - max;
-            }
-        }
-    }
-    exp_in_place(&mut out);
-    out
-}
-
-/// [rows, heads, N] from [rows, N, heads] (the tables' gradients back to their layout).
-fn head_major(t: &[f32], n: usize, heads: usize) -> Vec<f32> {
+/// Each [rows, cols] block of `t` (elements of `width` floats) transposed
+/// to [cols, rows]: the tables [R, heads, N] <-> [R, N, heads] (width 1) and
+/// the values [B, heads, N, dk] <-> [B, N, heads, dk] (width dk).
+#[inline(always)]
+fn transpose_blocks(t: &[f32], rows: usize, cols: usize, width: usize) -> Vec<f32> {
+    let block = rows * cols * width;
     let mut out = vec![0f32; t.len()];
-    for (src, dst) in t.chunks_exact(heads * n).zip(out.chunks_exact_mut(heads * n)) {
-        for j in 0..n {
-            for h in 0..heads {
-                dst[h * n + j] = src[j * heads + h];
-            }
-        }
-    }
-    out
-}
-
-/// [B, N, heads, dk] from [B, heads, N, dk], or back with `to_nodes` false.
-fn swap_heads_nodes(v: &[f32], n: usize, heads: usize, dk: usize, to_nodes: bool) -> Vec<f32> {
-    let mut out = vec![0f32; v.len()];
-    for (src, dst) in v.chunks_exact(heads * n * dk).zip(out.chunks_exact_mut(heads * n * dk)) {
-        for h in 0..heads {
-            for j in 0..n {
-                let (hm, nm) = ((h * n + j) * dk, (j * heads + h) * dk);
-                let (from, to) = if to_nodes { (hm, nm) } else { (nm, hm) };
-                dst[to..to + dk].copy_from_slice(&src[from..from + dk]);
+    for (src, dst) in t.chunks_exact(block).zip(out.chunks_exact_mut(block)) {
+        for r in 0..rows {
+            for c in 0..cols {
+                let (from, to) = ((r * cols + c) * width, (c * rows + r) * width);
+                dst[to..to + width].copy_from_slice(&src[from..from + width]);
             }
         }
     }
@@ -167,23 +143,13 @@ fn head_dots_8x16_avx2_fma(a: &[f32], b: &[f32], out: &mut [f32]) {
     }
 }
 
-/// Whether the CPU runs [`head_dots_8x16_avx2_fma`].
-fn has_avx2_fma() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 /// log pi into `l` (prefilled with MASKED) and what backward needs into `saved`.
 pub(super) fn forward(x: &Slices, l: &mut [f32], saved: &mut Saved) {
     let Dims { n, heads, d, .. } = x.dims;
-    let (ea, eb) = (node_major_exp(x.ta, n, heads), node_major_exp(x.tb, n, heads));
-    let v = swap_heads_nodes(x.v, n, heads, d / heads, true);
+    // Each (row, head) of the tables shifted by its maximum and exponentiated, then node-major.
+    let node_major_exp = |t: &[f32]| transpose_blocks(&exp_rows(t, n), heads, n, 1);
+    let (ea, eb) = (node_major_exp(x.ta), node_major_exp(x.tb));
+    let v = transpose_blocks(x.v, heads, n, d / heads);
     let feasible_total = x.feasible.iter().filter(|&&a| a > 0.0).count();
     saved.p.reserve_exact(heads * feasible_total);
     forward_pass(
@@ -271,9 +237,7 @@ fn forward_inline(x: &Slices, y: &Layouts, l: &mut [f32], saved: &mut Saved, hea
                 let (ia, ib) = ((a * heads + h) * n, (b_row * heads + h) * n);
                 exact.clear();
                 exact.extend(list.iter().map(|&j| x.ta[ia + j] + x.tb[ib + j]));
-                let max = exact.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-                exact.iter_mut().for_each(|v| *v -= max);
-                exp_in_place(&mut exact);
+                shift_exp(&mut exact);
                 *t = exact.iter().sum();
                 for (wi, &e) in w.chunks_exact_mut(heads).zip(&exact) {
                     wi[h] = e;
@@ -308,23 +272,28 @@ fn forward_inline(x: &Slices, y: &Layouts, l: &mut [f32], saved: &mut Saved, hea
 }
 
 /// The five gradients from log pi `l`, what forward saved, and `dl`.
-pub(super) fn backward(x: &Slices, l: &[f32], saved: &Saved, dl: &[f32], out: &mut Grads) {
+pub(super) fn backward(x: &Slices, l: &[f32], saved: &Saved, dl: &[f32]) -> Grads {
     let Dims { n, heads, d, .. } = x.dims;
     let dk = d / heads;
-    let v = swap_heads_nodes(x.v, n, heads, dk, true);
+    let v = transpose_blocks(x.v, heads, n, dk);
     // Node-major gradients of the tables and values, turned back below.
     let (mut gta, mut gtb, mut gv) = (vec![0f32; x.ta.len()], vec![0f32; x.tb.len()], vec![0f32; v.len()]);
+    let (mut keys, mut bias) = (vec![0f32; x.keys.len()], vec![0f32; x.bias.len()]);
     let mut node = NodeGrads {
         ta: &mut gta,
         tb: &mut gtb,
         v: &mut gv,
-        keys: &mut out.keys,
-        bias: &mut out.bias,
+        keys: &mut keys,
+        bias: &mut bias,
     };
     backward_pass(x, &v, l, saved, dl, &mut node, has_avx2_fma());
-    out.ta = head_major(&gta, n, heads);
-    out.tb = head_major(&gtb, n, heads);
-    out.v = swap_heads_nodes(&gv, n, heads, dk, false);
+    Grads {
+        ta: transpose_blocks(&gta, n, heads, 1),
+        tb: transpose_blocks(&gtb, n, heads, 1),
+        v: transpose_blocks(&gv, n, heads, dk),
+        keys,
+        bias,
+    }
 }
 
 /// The gradients as the backward pass accumulates them: tables [rows, N,
