@@ -1,0 +1,48 @@
+//! The rate of the model's matrix products: `cargo bench -p common --bench gemm`.
+//!
+//! Times `model::dense::matmul` (on flex: the fused product that calls the
+//! gemm crate with no threads of its own) on the encoder's shapes, one
+//! thread, and prints GFLOP/s per shape. `learner/scripts/gemm-rate.py` times
+//! the same shapes with PyTorch (MKL) on one thread, so the two say whether
+//! the kernels or the arithmetic decide a side-by-side speed ratio.
+//!
+//! Shapes [M, K] x [K, N]: M = 550 rows is a slice of 50 pdp10 instances
+//! (what one thread encodes of greedy's batch of 100), 2100 one of pdp20's,
+//! 5184 the learner's pdp80 chunk; K x N are the Q/K/V and output
+//! projections (128 x 128), the feed-forward's (128 x 512, 512 x 128).
+
+use burn::tensor::{Device, Distribution, Tensor};
+use common::model::dense::matmul;
+use std::time::Instant;
+
+const SHAPES: [(usize, usize, usize); 6] = [
+    (550, 128, 128),
+    (550, 128, 512),
+    (550, 512, 128),
+    (2100, 128, 128),
+    (2100, 128, 512),
+    (5184, 128, 512),
+];
+
+fn main() {
+    let device = Device::flex();
+    println!("| M x K x N | GFLOP/s (gemm crate through model::dense::matmul, 1 thread) |");
+    println!("|---|---|");
+    for (m, k, n) in SHAPES {
+        let a = Tensor::<2>::random([m, k], Distribution::Uniform(-1.0, 1.0), &device);
+        let b = Tensor::<2>::random([k, n], Distribution::Uniform(-1.0, 1.0), &device);
+        let _warm = matmul(a.clone(), b.clone());
+        // About 2 GFLOP per shape: a second or less at this machine's rates.
+        let reps = (1e9 / (m * k * n) as f64).ceil() as usize;
+        let t = Instant::now();
+        let mut check = 0.0f32;
+        for _ in 0..reps {
+            let c = matmul(a.clone(), b.clone());
+            // One element read back keeps the product from being optimised away.
+            check += c.slice([0..1, 0..1]).into_scalar::<f32>();
+        }
+        let s = t.elapsed().as_secs_f64() / reps as f64;
+        println!("| {m} x {k} x {n} | {:.1} |", 2.0 * (m * k * n) as f64 / s / 1e9);
+        assert!(check.is_finite());
+    }
+}
