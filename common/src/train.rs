@@ -1,5 +1,6 @@
 //! The learner step: POMO's shared-baseline REINFORCE on teacher-forced
-//! log-probabilities, with Adam, and checkpoints that resume exactly.
+//! log-probabilities, with Adam, and checkpoints that resume exactly
+//! (written and read in [`checkpoint`]).
 
 use crate::instance::Instance;
 use crate::model::{Encoded, Policy, PolicyConfig, PomoStart, Queries};
@@ -8,13 +9,14 @@ use burn::module::Module;
 use burn::optim::{
     AdamConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig,
 };
-use burn::store::ModuleRecord;
-use burn::tensor::{Bytes, Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
-use thiserror::Error;
 
+mod checkpoint;
 mod local;
+pub use checkpoint::{
+    CheckpointError, export_policy, load_policy, policy_from_bytes, policy_to_bytes, policy_to_bytes_f16,
+};
 pub use local::train_single_process;
 
 /// Optimisation settings of the learner.
@@ -118,14 +120,6 @@ pub struct BatchGradients {
     pub loss: f64,
     /// The sum of the importance weights over the batch's trajectories.
     pub weight_sum: f64,
-}
-
-#[derive(Debug, Error)]
-pub enum CheckpointError {
-    #[error("{path}: {message}")]
-    Io { path: String, message: String },
-    #[error("{path}: not a checkpoint of this project ({message})")]
-    Format { path: String, message: String },
 }
 
 /// The teacher-forcing contexts of every decided step of every trajectory,
@@ -357,72 +351,6 @@ impl Learner {
             mean_weight: weight_sum / (b * p) as f64,
         }
     }
-
-    /// The policy's weights as bytes (burnpack), as broadcast to actors.
-    pub fn weights(&self) -> Result<Vec<u8>, CheckpointError> {
-        policy_to_bytes(&self.model.valid())
-    }
-
-    /// Writes model, optimiser, step and seed into `dir` (created if
-    /// needed). Each file goes to a temporary name first, then is renamed,
-    /// so a crash never leaves a half-written checkpoint file.
-    pub fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
-        let io = |e: &dyn std::fmt::Display, p: &Path| CheckpointError::Io {
-            path: p.display().to_string(),
-            message: e.to_string(),
-        };
-        std::fs::create_dir_all(dir).map_err(|e| io(&e, dir))?;
-        let model = self.weights()?;
-        let optim = self.optim.into_bytes().map_err(|e| io(&e, dir))?;
-        let state = CheckpointState {
-            step: self.step,
-            seed: self.seed,
-            policy: self.model.config().clone(),
-            optim: self.config.clone(),
-        };
-        let state = serde_json::to_vec_pretty(&state).expect("state serialises");
-        write_files(
-            dir,
-            &[
-                ("model.bpk", &model[..]),
-                ("optim.bpk", &optim[..]),
-                ("state.json", &state[..]),
-            ],
-        )
-    }
-
-    /// A learner that starts from the policy in `dir` (a run's checkpoint
-    /// or a `learner export` of one, f16 or f32): its weights and step, with
-    /// a fresh optimiser under `config`, and `seed` for the streams that follow.
-    /// What continues training where the optimiser's state is gone (a run
-    /// on a new machine, a shipped policy): Adam's moments restart from zero.
-    pub fn warm_start(dir: &Path, config: OptimConfig, seed: u64, device: &Device) -> Result<Self, CheckpointError> {
-        let state = read_state(dir)?;
-        let mut learner = Learner::new(&state.policy, config, seed, device);
-        learner.model = load_policy_record(dir, &state.policy, &learner.device)?;
-        learner.step = state.step;
-        Ok(learner)
-    }
-
-    /// Restores a learner written by [`Learner::save`], on `device`.
-    pub fn load(dir: &Path, device: &Device) -> Result<Self, CheckpointError> {
-        let state = read_state(dir)?;
-        let mut learner = Learner::new(&state.policy, state.optim.clone(), 0, device);
-        let model = load_policy_record(dir, &state.policy, &learner.device)?;
-        learner.model = model;
-        let optim_path = dir.join("optim.bpk");
-        let bytes = std::fs::read(&optim_path).map_err(|e| CheckpointError::Io {
-            path: optim_path.display().to_string(),
-            message: e.to_string(),
-        })?;
-        learner.optim = adam(&state.optim)
-            .init()
-            .from_bytes(Bytes::from_bytes_vec(bytes))
-            .map_err(|e| format_err(&optim_path, e))?;
-        learner.step = state.step;
-        learner.seed = state.seed;
-        Ok(learner)
-    }
 }
 
 /// At most this many instances per chunk of the teacher-forced pass, memory
@@ -441,126 +369,6 @@ fn chunk_ranges(b: usize, per_instance: usize, chunk_elements: usize, threads: u
     // five chunks on two threads trained 97.5 instances/s, twelve 127.7.
     let threads = threads.max(1);
     crate::rollout::even_ranges(b, b.div_ceil(by_memory).div_ceil(threads) * threads)
-}
-
-/// A policy's weights as bytes (burnpack format).
-pub fn policy_to_bytes(policy: &Policy) -> Result<Vec<u8>, CheckpointError> {
-    let bytes = policy
-        .clone()
-        .into_record()
-        .into_bytes()
-        .map_err(|e| format_err(Path::new("<weights>"), e))?;
-    Ok(bytes.to_vec())
-}
-
-/// Casts every float parameter of a module to one dtype.
-struct CastFloats(burn::tensor::DType);
-
-impl burn::module::ModuleMapper for CastFloats {
-    fn map_float<const D: usize>(&mut self, param: burn::module::Param<Tensor<D>>) -> burn::module::Param<Tensor<D>> {
-        let dtype = self.0;
-        param.map(|t| t.cast(dtype))
-    }
-}
-
-/// A policy's weights stored as f16 (half the bytes of [`policy_to_bytes`]),
-/// for shipped checkpoints; [`policy_from_bytes`] reads both and computes in f32.
-pub fn policy_to_bytes_f16(policy: &Policy) -> Result<Vec<u8>, CheckpointError> {
-    let half = policy.clone().map(&mut CastFloats(burn::tensor::DType::F16));
-    let bytes = half
-        .into_record()
-        .into_bytes()
-        .map_err(|e| format_err(Path::new("<weights>"), e))?;
-    Ok(bytes.to_vec())
-}
-
-/// A policy of configuration `cfg` on `device`, with weights from
-/// [`policy_to_bytes`] or [`policy_to_bytes_f16`] (cast to the model's f32).
-pub fn policy_from_bytes(cfg: &PolicyConfig, bytes: Vec<u8>, device: &Device) -> Result<Policy, CheckpointError> {
-    let record =
-        ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes)).map_err(|e| format_err(Path::new("<weights>"), e))?;
-    Ok(Policy::new(cfg, device).load_record(record.cast_to_module_dtype()))
-}
-
-/// Writes an inference-only copy of checkpoint `from` into `to`: the policy
-/// (f16 when `half`) and `state.json`, without the optimiser, so
-/// `learner eval --checkpoint TO` works and the files stay small.
-pub fn export_policy(from: &Path, to: &Path, half: bool, device: &Device) -> Result<(), CheckpointError> {
-    let io = |e: &dyn std::fmt::Display, p: &Path| CheckpointError::Io {
-        path: p.display().to_string(),
-        message: e.to_string(),
-    };
-    let policy = load_policy(from, device)?;
-    let model = if half {
-        policy_to_bytes_f16(&policy)?
-    } else {
-        policy_to_bytes(&policy)?
-    };
-    std::fs::create_dir_all(to).map_err(|e| io(&e, to))?;
-    let state = std::fs::read(from.join("state.json")).map_err(|e| io(&e, &from.join("state.json")))?;
-    write_files(to, &[("model.bpk", &model[..]), ("state.json", &state[..])])
-}
-
-/// Every file goes to a temporary name first; only when all are written are
-/// they renamed into place. A full disk or a crash mid-way therefore leaves
-/// the previous checkpoint whole (never a new model beside an old optimiser).
-fn write_files(dir: &Path, files: &[(&str, &[u8])]) -> Result<(), CheckpointError> {
-    let io = |e: std::io::Error, p: &Path| CheckpointError::Io {
-        path: p.display().to_string(),
-        message: e.to_string(),
-    };
-    let tmp = |name: &str| dir.join(format!(".{name}.tmp"));
-    for (k, (name, bytes)) in files.iter().enumerate() {
-        if let Err(e) = std::fs::write(tmp(name), bytes) {
-            for (done, _) in &files[..=k] {
-                let _ = std::fs::remove_file(tmp(done));
-            }
-            return Err(io(e, &tmp(name)));
-        }
-    }
-    for (name, _) in files {
-        std::fs::rename(tmp(name), dir.join(name)).map_err(|e| io(e, &dir.join(name)))?;
-    }
-    Ok(())
-}
-
-/// Loads only the policy of a checkpoint directory, for inference on `device`.
-pub fn load_policy(dir: &Path, device: &Device) -> Result<Policy, CheckpointError> {
-    let state = read_state(dir)?;
-    load_policy_record(dir, &state.policy, device)
-}
-
-fn load_policy_record(dir: &Path, cfg: &PolicyConfig, device: &Device) -> Result<Policy, CheckpointError> {
-    let path = dir.join("model.bpk");
-    let bytes = std::fs::read(&path).map_err(|e| CheckpointError::Io {
-        path: path.display().to_string(),
-        message: format!("{e} (is {} a checkpoint directory?)", dir.display()),
-    })?;
-    policy_from_bytes(cfg, bytes, device).map_err(|e| format_err(&path, e))
-}
-
-#[derive(Serialize, Deserialize)]
-struct CheckpointState {
-    step: u64,
-    seed: u64,
-    policy: PolicyConfig,
-    optim: OptimConfig,
-}
-
-fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
-    let path = dir.join("state.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| CheckpointError::Io {
-        path: path.display().to_string(),
-        message: format!("{e} (is {} a checkpoint directory?)", dir.display()),
-    })?;
-    serde_json::from_str(&text).map_err(|e| format_err(&path, e))
-}
-
-fn format_err(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
-    CheckpointError::Format {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    }
 }
 
 fn adam(cfg: &OptimConfig) -> AdamConfig {
