@@ -32,7 +32,7 @@ fn main() {
         let a = Tensor::<2>::random([m, k], Distribution::Uniform(-1.0, 1.0), &device);
         let b = Tensor::<2>::random([k, n], Distribution::Uniform(-1.0, 1.0), &device);
         let _warm = matmul(a.clone(), b.clone());
-        // About 2 GFLOP per shape: a second or less at this machine's rates.
+        // About 2 GFLOP per shape: enough repetitions to average out one call's start-up.
         let reps = (1e9 / (m * k * n) as f64).ceil() as usize;
         let t = Instant::now();
         let mut check = 0.0f32;
