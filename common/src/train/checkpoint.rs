@@ -29,13 +29,9 @@ impl Learner {
     /// needed). Each file goes to a temporary name first, then is renamed,
     /// so a crash never leaves a half-written checkpoint file.
     pub fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
-        let io = |e: &dyn std::fmt::Display, p: &Path| CheckpointError::Io {
-            path: p.display().to_string(),
-            message: e.to_string(),
-        };
-        std::fs::create_dir_all(dir).map_err(|e| io(&e, dir))?;
+        std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
         let model = self.weights()?;
-        let optim = self.optim.into_bytes().map_err(|e| io(&e, dir))?;
+        let optim = self.optim.into_bytes().map_err(|e| io_err(dir, e))?;
         let state = CheckpointState {
             step: self.step,
             seed: self.seed,
@@ -73,10 +69,7 @@ impl Learner {
         let model = load_policy_record(dir, &state.policy, &learner.device)?;
         learner.model = model;
         let optim_path = dir.join("optim.bpk");
-        let bytes = std::fs::read(&optim_path).map_err(|e| CheckpointError::Io {
-            path: optim_path.display().to_string(),
-            message: e.to_string(),
-        })?;
+        let bytes = std::fs::read(&optim_path).map_err(|e| io_err(&optim_path, e))?;
         learner.optim = adam(&state.optim)
             .init()
             .from_bytes(Bytes::from_bytes_vec(bytes))
@@ -130,18 +123,15 @@ pub fn policy_from_bytes(cfg: &PolicyConfig, bytes: Vec<u8>, device: &Device) ->
 /// (f16 when `half`) and `state.json`, without the optimiser, so
 /// `learner eval --checkpoint TO` works and the files stay small.
 pub fn export_policy(from: &Path, to: &Path, half: bool, device: &Device) -> Result<(), CheckpointError> {
-    let io = |e: &dyn std::fmt::Display, p: &Path| CheckpointError::Io {
-        path: p.display().to_string(),
-        message: e.to_string(),
-    };
     let policy = load_policy(from, device)?;
     let model = if half {
         policy_to_bytes_f16(&policy)?
     } else {
         policy_to_bytes(&policy)?
     };
-    std::fs::create_dir_all(to).map_err(|e| io(&e, to))?;
-    let state = std::fs::read(from.join("state.json")).map_err(|e| io(&e, &from.join("state.json")))?;
+    std::fs::create_dir_all(to).map_err(|e| io_err(to, e))?;
+    let state_path = from.join("state.json");
+    let state = std::fs::read(&state_path).map_err(|e| io_err(&state_path, e))?;
     write_files(to, &[("model.bpk", &model[..]), ("state.json", &state[..])])
 }
 
@@ -149,21 +139,17 @@ pub fn export_policy(from: &Path, to: &Path, half: bool, device: &Device) -> Res
 /// they renamed into place. A full disk or a crash mid-way therefore leaves
 /// the previous checkpoint whole (never a new model beside an old optimiser).
 fn write_files(dir: &Path, files: &[(&str, &[u8])]) -> Result<(), CheckpointError> {
-    let io = |e: std::io::Error, p: &Path| CheckpointError::Io {
-        path: p.display().to_string(),
-        message: e.to_string(),
-    };
     let tmp = |name: &str| dir.join(format!(".{name}.tmp"));
     for (k, (name, bytes)) in files.iter().enumerate() {
         if let Err(e) = std::fs::write(tmp(name), bytes) {
             for (done, _) in &files[..=k] {
                 let _ = std::fs::remove_file(tmp(done));
             }
-            return Err(io(e, &tmp(name)));
+            return Err(io_err(&tmp(name), e));
         }
     }
     for (name, _) in files {
-        std::fs::rename(tmp(name), dir.join(name)).map_err(|e| io(e, &dir.join(name)))?;
+        std::fs::rename(tmp(name), dir.join(name)).map_err(|e| io_err(&dir.join(name), e))?;
     }
     Ok(())
 }
@@ -176,10 +162,8 @@ pub fn load_policy(dir: &Path, device: &Device) -> Result<Policy, CheckpointErro
 
 fn load_policy_record(dir: &Path, cfg: &PolicyConfig, device: &Device) -> Result<Policy, CheckpointError> {
     let path = dir.join("model.bpk");
-    let bytes = std::fs::read(&path).map_err(|e| CheckpointError::Io {
-        path: path.display().to_string(),
-        message: format!("{e} (is {} a checkpoint directory?)", dir.display()),
-    })?;
+    let bytes = std::fs::read(&path)
+        .map_err(|e| io_err(&path, format!("{e} (is {} a checkpoint directory?)", dir.display())))?;
     policy_from_bytes(cfg, bytes, device).map_err(|e| format_err(&path, e))
 }
 
@@ -193,11 +177,16 @@ struct CheckpointState {
 
 fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
     let path = dir.join("state.json");
-    let text = std::fs::read_to_string(&path).map_err(|e| CheckpointError::Io {
-        path: path.display().to_string(),
-        message: format!("{e} (is {} a checkpoint directory?)", dir.display()),
-    })?;
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| io_err(&path, format!("{e} (is {} a checkpoint directory?)", dir.display())))?;
     serde_json::from_str(&text).map_err(|e| format_err(&path, e))
+}
+
+fn io_err(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
+    CheckpointError::Io {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
 }
 
 fn format_err(path: &Path, e: impl std::fmt::Display) -> CheckpointError {
