@@ -218,6 +218,7 @@ fn worker(link: &Link, w: u32, stop: &AtomicBool, batches: &AtomicU64, rollouts:
             snap.version,
             snap.class,
             c.instances_per_batch as usize,
+            c.symmetries.max(1) as usize,
             c.seed,
             id,
             k,

@@ -87,6 +87,7 @@ fn main() {
             actor_id: 0,
             session: 1,
             nonce: 0,
+            symmetries: 1,
         };
         let (hub, inbox) = Hub::new(config, w.clone(), 0, 4);
         let stop = Arc::new(AtomicBool::new(false));

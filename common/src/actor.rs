@@ -12,6 +12,7 @@
 use crate::actor_batch::ActorBatch;
 use crate::generator::{Generator, ProblemClass};
 use crate::model::Policy;
+use crate::model::features::symmetry;
 use crate::rng::Pcg64;
 use crate::rollout::{Decode, rollout};
 
@@ -51,25 +52,57 @@ pub fn batch_instances(
         .collect()
 }
 
+/// Each instance followed by its images under the first `symmetries` of the
+/// unit square's eight symmetries (the first is the identity): the groups of
+/// a run that trains with a symmetric baseline (see
+/// [`crate::train::OptimConfig::symmetries`]). Named `NAME~s` for s > 0.
+pub fn symmetric_copies(instances: Vec<crate::Instance>, symmetries: usize) -> Vec<crate::Instance> {
+    if symmetries <= 1 {
+        return instances;
+    }
+    let mut out = Vec::with_capacity(instances.len() * symmetries);
+    for inst in instances {
+        let copies: Vec<_> = (1..symmetries)
+            .map(|s| {
+                let map = |v: &[[f32; 2]]| -> Vec<[f32; 2]> { v.iter().map(|&p| symmetry(s, p)).collect() };
+                crate::Instance::new(
+                    format!("{}~{s}", inst.name),
+                    symmetry(s, inst.depot()),
+                    &map(inst.pickups()),
+                    &map(inst.deliveries()),
+                )
+                .expect("a symmetry maps finite coordinates to finite ones")
+            })
+            .collect();
+        out.push(inst);
+        out.extend(copies);
+    }
+    out
+}
+
 /// The random stream the rollouts of that batch sample from.
 pub fn batch_rollout_rng(seed: u64, id: WorkerId, version: u64, k: u64) -> Pcg64 {
     stream(seed, id, version, k, 2)
 }
 
 /// Generates batch `k` of worker `id` under weights `version`: `instances`
-/// fresh instances of `class` and `n` sampled POMO rollouts of each (one per
-/// pickup start), labelled with the version. Returns the batch and the mean
-/// gate output.
+/// instances of `class` and `n` sampled POMO rollouts of each (one per
+/// pickup start), labelled with the version. With `symmetries` > 1 they are
+/// `instances / symmetries` fresh ones, each followed by its symmetric copies
+/// ([`symmetric_copies`]). Returns the batch and the mean gate output.
+#[allow(clippy::too_many_arguments)]
 pub fn generate_batch(
     policy: &Policy,
     version: u64,
     class: ProblemClass,
     instances: usize,
+    symmetries: usize,
     seed: u64,
     id: WorkerId,
     k: u64,
 ) -> (ActorBatch, Option<f64>) {
-    let insts = batch_instances(class, instances, seed, id, version, k);
+    let fresh = batch_instances(class, instances / symmetries.max(1), seed, id, version, k);
+    let insts = symmetric_copies(fresh, symmetries);
     let refs: Vec<_> = insts.iter().collect();
     let batch = rollout(
         policy,

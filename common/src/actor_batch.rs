@@ -45,14 +45,19 @@ pub enum RejectReason {
     InfeasibleTour,
     /// A cost that differs from the tour's length recomputed here.
     WrongCost,
+    /// In a run with a symmetric baseline, a group of instances that is not
+    /// one instance and its symmetric copies (an actor that ignored the
+    /// run's `symmetries`).
+    NotSymmetric,
 }
 
 impl RejectReason {
-    pub const ALL: [RejectReason; 4] = [
+    pub const ALL: [RejectReason; 5] = [
         RejectReason::WrongSize,
         RejectReason::NonFinite,
         RejectReason::InfeasibleTour,
         RejectReason::WrongCost,
+        RejectReason::NotSymmetric,
     ];
 
     pub fn name(self) -> &'static str {
@@ -61,6 +66,7 @@ impl RejectReason {
             RejectReason::NonFinite => "non_finite",
             RejectReason::InfeasibleTour => "infeasible_tour",
             RejectReason::WrongCost => "wrong_cost",
+            RejectReason::NotSymmetric => "not_symmetric",
         }
     }
 }
@@ -150,6 +156,47 @@ pub fn validate(batch: &ActorBatch, n_pairs: usize, per_instance: usize) -> Resu
     Ok(())
 }
 
+/// Checks that a batch holds groups of `symmetries` instances, each an
+/// instance followed by its images under the unit square's symmetries 1, 2,
+/// ... (what [`crate::actor::symmetric_copies`] makes): the groups whose
+/// rollouts share one baseline. An actor that ignored the setting would
+/// otherwise have its instances trained as if they were copies.
+pub fn validate_symmetric(batch: &ActorBatch, symmetries: usize) -> Result<(), Rejection> {
+    use crate::model::features::symmetry;
+    if symmetries <= 1 {
+        return Ok(());
+    }
+    if !batch.instances.len().is_multiple_of(symmetries) {
+        return Err(reject(
+            RejectReason::WrongSize,
+            format!(
+                "{} instances, not a multiple of the run's symmetries ({symmetries})",
+                batch.instances.len()
+            ),
+        ));
+    }
+    for (g, group) in batch.instances.chunks(symmetries).enumerate() {
+        let base = group[0].coords();
+        for (s, inst) in group.iter().enumerate().skip(1) {
+            let same = base
+                .iter()
+                .zip(inst.coords())
+                .all(|(&p, q)| symmetry(s, p).iter().zip(q).all(|(a, b)| (a - b).abs() <= 1e-6));
+            if !same {
+                return Err(reject(
+                    RejectReason::NotSymmetric,
+                    format!(
+                        "instance {} is not symmetry {s} of instance {} (the run trains each instance in {symmetries} symmetries)",
+                        g * symmetries + s,
+                        g * symmetries
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Every trajectory the learner received, by what became of it. At any time
 /// `received == trained + dropped_stale + rejected + pending`, and after
 /// [`Assembler::shutdown`] pending is 0 and counted as dropped at shutdown.
@@ -159,7 +206,7 @@ pub struct Accounting {
     pub trained: u64,
     pub dropped_stale: u64,
     /// Per reason, in [`RejectReason::ALL`] order.
-    pub rejected: [u64; 4],
+    pub rejected: [u64; 5],
     pub dropped_at_shutdown: u64,
 }
 
@@ -178,6 +225,10 @@ impl Accounting {
 pub struct Assembler {
     pub batch_size: usize,
     pub max_staleness: u64,
+    /// Instances per baseline group (see [`validate_symmetric`]); 1: none.
+    /// Batches are split only at group boundaries, given that `batch_size`
+    /// and every accepted batch's size are multiples of it.
+    pub symmetries: usize,
     pending: VecDeque<ActorBatch>,
     pending_instances: usize,
     pub accounting: Accounting,
@@ -196,16 +247,25 @@ impl Assembler {
         Assembler {
             batch_size: batch_size.max(1),
             max_staleness,
+            symmetries: 1,
             pending: VecDeque::new(),
             pending_instances: 0,
             accounting: Accounting::default(),
         }
     }
 
+    /// Expects groups of `symmetries` instances (see [`Assembler::symmetries`]).
+    pub fn with_symmetries(mut self, symmetries: usize) -> Self {
+        self.symmetries = symmetries.max(1);
+        self
+    }
+
     /// Validates and queues a batch received while the learner is at `version`.
     pub fn offer(&mut self, batch: ActorBatch, version: u64, n_pairs: usize, per_instance: usize) -> Offer {
         self.accounting.received += batch.trajectories() as u64;
-        if let Err(r) = validate(&batch, n_pairs, per_instance) {
+        let checked =
+            validate(&batch, n_pairs, per_instance).and_then(|()| validate_symmetric(&batch, self.symmetries));
+        if let Err(r) = checked {
             let idx = RejectReason::ALL.iter().position(|x| *x == r.reason).expect("listed");
             self.accounting.rejected[idx] += batch.trajectories() as u64;
             return Offer::Rejected(r);

@@ -44,6 +44,16 @@ pub struct OptimConfig {
     /// at most 32 instances (larger ones were slower), and one runs on each of
     /// rayon's threads at a time, so up to that many are in memory.
     pub chunk_elements: usize,
+    /// Train each instance in this many of the unit square's eight symmetries
+    /// (1: as drawn), all their rollouts sharing one baseline: Sym-NCO's
+    /// symmetric baseline (Kim et al. 2022). A batch's instances then come in
+    /// groups of this many, an instance and its copies, and the baseline is
+    /// the mean over the group's `symmetries x n` rollouts instead of the
+    /// instance's n. Tours are as long in every copy, so a copy whose
+    /// rollouts are all worse than its group's is pushed off them even when
+    /// its n starts agree with each other (where POMO's baseline gives them
+    /// no signal).
+    pub symmetries: usize,
 }
 
 impl Default for OptimConfig {
@@ -55,6 +65,7 @@ impl Default for OptimConfig {
             grad_clip_norm: None,
             importance_weight: true,
             chunk_elements: 1_000_000,
+            symmetries: 1,
         }
     }
 }
@@ -75,6 +86,12 @@ impl OptimConfig {
             return Err(format!(
                 "optim.lr_gamma must be a positive number, not {}",
                 self.lr_gamma
+            ));
+        }
+        if !(1..=8).contains(&self.symmetries) {
+            return Err(format!(
+                "optim.symmetries must be between 1 (none) and 8 (all of the unit square's), not {}",
+                self.symmetries
             ));
         }
         if self.lr_milestones.windows(2).any(|w| w[0] >= w[1]) {
@@ -218,7 +235,8 @@ impl Learner {
     }
 
     /// POMO's REINFORCE loss with the shared baseline, top to bottom:
-    /// reward = -cost; advantage = reward - mean over the instance's rollouts;
+    /// reward = -cost; advantage = reward - mean over the instance's rollouts
+    /// (over its group's, with [`OptimConfig::symmetries`] > 1);
     /// w = min(1, pi/mu), detached, for trajectories from older weights;
     /// loss = -mean(w * advantage * log pi). Returns (loss, w).
     pub fn loss(&self, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
@@ -234,7 +252,11 @@ impl Learner {
         let tensor = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, p]), &self.device);
         let cost = tensor(traj.costs.iter().map(|&c| c as f32).collect());
         let reward = cost.neg();
-        let advantage = reward.clone() - reward.mean_dim(1);
+        let g = self.config.symmetries.max(1);
+        assert_eq!(b % g, 0, "instances come in groups of {g} symmetric copies");
+        let grouped = reward.clone().reshape([b / g, g * p]);
+        let baseline = grouped.mean_dim(1).repeat_dim(1, g * p).reshape([b, p]);
+        let advantage = reward - baseline;
         let weight = if self.config.importance_weight {
             let mu = tensor(traj.behaviour_log_prob.iter().map(|&l| l as f32).collect());
             (log_pi.clone().detach() - mu).exp().clamp_max(1.0)
@@ -272,7 +294,8 @@ impl Learner {
     ) -> (BatchGradients, Vec<T>) {
         let per_instance = p * (2 * n_pairs) * (2 * n_pairs + 1);
         let threads = rayon::current_num_threads().max(1);
-        let chunks = chunk_ranges(b, per_instance, self.config.chunk_elements, threads);
+        let g = self.config.symmetries.max(1);
+        let chunks = chunk_ranges(b, per_instance, self.config.chunk_elements, threads, g);
         let mut accumulator = GradientsAccumulator::<Policy>::new();
         let (mut loss, mut weight_sum, mut extras) = (0.0, 0.0, Vec::with_capacity(chunks.len()));
         // burn's CPU kernels run on one thread here (burn-flex without its
@@ -361,14 +384,29 @@ const MAX_CHUNK_INSTANCES: usize = 32;
 /// The instance ranges of a batch of `b` instances for the teacher-forced
 /// pass: at least `threads` of them (so every thread gets one), and each
 /// small enough that `per_instance` elements per instance stay under
-/// `chunk_elements` and at most [`MAX_CHUNK_INSTANCES`] instances.
-fn chunk_ranges(b: usize, per_instance: usize, chunk_elements: usize, threads: usize) -> Vec<std::ops::Range<usize>> {
-    let by_memory = (chunk_elements / per_instance.max(1)).clamp(1, MAX_CHUNK_INSTANCES.min(b.max(1)));
+/// `chunk_elements` and at most [`MAX_CHUNK_INSTANCES`] instances. Ranges
+/// hold whole groups of `group` instances (a baseline's symmetric copies,
+/// which one chunk's loss must see together); `b` is a multiple of it.
+fn chunk_ranges(
+    b: usize,
+    per_instance: usize,
+    chunk_elements: usize,
+    threads: usize,
+    group: usize,
+) -> Vec<std::ops::Range<usize>> {
+    let g = group.max(1);
+    let groups = b / g;
+    let by_memory =
+        (chunk_elements / (per_instance * g).max(1)).clamp(1, (MAX_CHUNK_INSTANCES / g).max(1).min(groups.max(1)));
     // A multiple of the threads, with sizes that differ by at most one
-    // instance, so no thread idles in a wave: measured at pdp20 batch 256,
+    // group, so no thread idles in a wave: measured at pdp20 batch 256,
     // five chunks on two threads trained 97.5 instances/s, twelve 127.7.
     let threads = threads.max(1);
-    crate::rollout::even_ranges(b, b.div_ceil(by_memory).div_ceil(threads) * threads)
+    let parts = groups.div_ceil(by_memory).div_ceil(threads) * threads;
+    crate::rollout::even_ranges(groups, parts)
+        .into_iter()
+        .map(|r| r.start * g..r.end * g)
+        .collect()
 }
 
 fn adam(cfg: &OptimConfig) -> AdamConfig {
@@ -441,7 +479,7 @@ mod tests {
             (5, 10, 1, 4),
             (1, 10, 1000, 8),
         ] {
-            let r = chunk_ranges(b, per, limit, threads);
+            let r = chunk_ranges(b, per, limit, threads, 1);
             let covered: Vec<usize> = r.iter().flat_map(|r| r.clone()).collect();
             assert_eq!(covered, (0..b).collect::<Vec<_>>(), "{b} {per} {limit} {threads}");
             assert!(r.len() >= threads.min(b), "{r:?}");
@@ -453,6 +491,28 @@ mod tests {
             assert!(biggest == 1 || biggest * per <= limit, "{r:?}");
             assert!(biggest <= super::MAX_CHUNK_INSTANCES, "{r:?}");
             assert!(biggest - r.iter().map(|r| r.len()).min().unwrap() <= 1, "{r:?}");
+        }
+    }
+
+    #[test]
+    fn chunk_ranges_keep_symmetric_groups_whole() {
+        for (b, per, limit, threads, g) in [
+            (64, 2100, 8_000_000, 2, 8),
+            (512, 2100, 8_000_000, 2, 8),
+            (24, 4200, 10_000, 2, 8),
+            (16, 10, 1000, 4, 4),
+            (8, 10, 1000, 2, 8),
+        ] {
+            let r = chunk_ranges(b, per, limit, threads, g);
+            let covered: Vec<usize> = r.iter().flat_map(|r| r.clone()).collect();
+            assert_eq!(covered, (0..b).collect::<Vec<_>>(), "{b} {per} {limit} {threads} {g}");
+            assert!(
+                r.iter().all(|r| r.start % g == 0 && r.len() % g == 0),
+                "{r:?}: groups of {g}"
+            );
+            let biggest = r.iter().map(|r| r.len()).max().unwrap();
+            assert!(biggest == g || biggest * per <= limit, "{r:?}");
+            assert!(biggest <= super::MAX_CHUNK_INSTANCES.max(g), "{r:?}");
         }
     }
 }

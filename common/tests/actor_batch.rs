@@ -135,12 +135,75 @@ fn an_actor_workers_batch_is_reproducible_valid_and_labelled() {
     let policy = common::model::Policy::init(&cfg, &Backend::Flex.device().unwrap(), 1);
     let class = ProblemClass::new(N, Distribution::Cluster);
     let id = WorkerId { actor: 1, worker: 0 };
-    let (a, p_stay) = generate_batch(&policy, 7, class, 3, 42, id, 5);
-    let (b, _) = generate_batch(&policy, 7, class, 3, 42, id, 5);
-    let (c, _) = generate_batch(&policy, 7, class, 3, 42, WorkerId { actor: 0, worker: 0 }, 5);
+    let (a, p_stay) = generate_batch(&policy, 7, class, 3, 1, 42, id, 5);
+    let (b, _) = generate_batch(&policy, 7, class, 3, 1, 42, id, 5);
+    let (c, _) = generate_batch(&policy, 7, class, 3, 1, 42, WorkerId { actor: 0, worker: 0 }, 5);
     assert_eq!(a, b);
     assert_ne!(a.instances, c.instances, "another worker draws other instances");
     assert_eq!((a.weights_version, a.actor_id, a.per_instance), (7, 1, N));
     assert!(p_stay.is_some_and(|p| (0.0..=1.0).contains(&p)));
     assert_eq!(validate(&a, N, N), Ok(()));
+}
+
+/// `honest`'s batch with each instance followed by its first `g` symmetric
+/// copies (nearest-neighbour tours of each copy).
+fn honest_symmetric(instances: usize, g: usize, seed: u64) -> ActorBatch {
+    let mut b = honest(1, 0, instances, seed);
+    b.instances = common::actor::symmetric_copies(b.instances, g);
+    b.actions.clear();
+    b.costs.clear();
+    b.behaviour_log_prob.clear();
+    for inst in &b.instances {
+        let tour = nearest_neighbour(inst);
+        for _ in 0..P {
+            b.costs.push(tour_cost(inst, &tour));
+            b.actions.push(tour.clone());
+            b.behaviour_log_prob.push(-1.0);
+        }
+    }
+    b
+}
+
+#[test]
+fn symmetric_groups_are_checked_and_never_split() {
+    use common::actor_batch::validate_symmetric;
+    let g = 4;
+    let good = honest_symmetric(3, g, 7);
+    assert_eq!(good.instances.len(), 3 * g);
+    // Copies are as long as the original: the same tour costs the same in each.
+    let first = &good.instances[0];
+    let tour = nearest_neighbour(first);
+    for copy in &good.instances[1..g] {
+        assert!((tour_cost(copy, &tour) - tour_cost(first, &tour)).abs() < 1e-5);
+        assert_ne!(copy.coords(), first.coords());
+    }
+    assert_eq!(validate(&good, N, P), Ok(()));
+    assert_eq!(validate_symmetric(&good, g), Ok(()));
+    // Plain instances (an actor that ignored the setting) are refused, named.
+    let plain = honest(1, 0, 2 * g, 8);
+    let r = validate_symmetric(&plain, g).unwrap_err();
+    assert_eq!(r.reason, RejectReason::NotSymmetric);
+    assert!(r.detail.contains("instance 1 is not symmetry 1 of instance 0"), "{r}");
+    // A group out of order is refused too; a size that is no multiple of g is the wrong size.
+    let mut swapped = good.clone();
+    swapped.instances.swap(1, 2);
+    assert_eq!(
+        validate_symmetric(&swapped, g).unwrap_err().reason,
+        RejectReason::NotSymmetric
+    );
+    let short = honest_symmetric(1, 2, 9);
+    assert_eq!(
+        validate_symmetric(&short, g).unwrap_err().reason,
+        RejectReason::WrongSize
+    );
+
+    // The assembler counts refusals and fills training batches by whole groups.
+    let mut a = Assembler::new(2 * g, 0).with_symmetries(g);
+    assert!(matches!(a.offer(plain, 0, N, P), Offer::Rejected(_)));
+    assert_eq!(a.accounting.rejected[4], (2 * g * P) as u64);
+    assert_eq!(a.offer(good.clone(), 0, N, P), Offer::Queued);
+    let batch = a.take(0).expect("3 groups >= 2");
+    let taken: Vec<_> = batch.iter().flat_map(|b| b.instances.iter().cloned()).collect();
+    assert_eq!(taken, good.instances[..2 * g].to_vec());
+    assert_eq!(a.pending_instances(), g, "one whole group waits");
 }

@@ -666,3 +666,56 @@ fn the_learning_rate_schedule_sets_each_steps_rate() {
     };
     assert!(zero.check().unwrap_err().contains("optim.lr_gamma"));
 }
+
+#[test]
+fn the_symmetric_baseline_is_the_mean_over_a_groups_copies() {
+    let g = 4;
+    let insts = common::actor::symmetric_copies(instances(6, Distribution::Uniform, 21, 2), g);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    // chunk_elements 1: chunks as small as they go, so whole groups only.
+    let optim = |symmetries| OptimConfig {
+        chunk_elements: 1,
+        symmetries,
+        ..OptimConfig::default()
+    };
+    let pomo = Learner::new(&cfg, optim(1), 3, &device());
+    let sym = Learner::new(&cfg, optim(g), 3, &device());
+    let batch = rollout(
+        &sym.inference_model(),
+        &refs,
+        &[0; 8],
+        Decode::Sample(6),
+        &mut Pcg64::seed(5),
+    );
+    let traj = Trajectories::from_rollouts(refs.clone(), &batch);
+    let value = |l: &Learner, t: &Trajectories| -> f64 {
+        let (loss, _) = l.loss(t);
+        loss.into_data().try_into_vec::<f32>().unwrap()[0] as f64
+    };
+    let shifted = |rows: std::ops::Range<usize>| {
+        let mut t = traj.clone();
+        for c in &mut t.costs[rows] {
+            *c += 0.5;
+        }
+        t
+    };
+    let p = traj.per_instance;
+    let (l_pomo, l_sym) = (value(&pomo, &traj), value(&sym, &traj));
+    // POMO's baseline absorbs a shift of one instance's costs; the symmetric
+    // one only a shift of the whole group's.
+    let one = shifted(0..p);
+    let group = shifted(0..g * p);
+    assert!((value(&pomo, &one) - l_pomo).abs() < 1e-5);
+    assert!(
+        (value(&sym, &one) - l_sym).abs() > 1e-3,
+        "the copies' baseline ignored instance 0"
+    );
+    assert!((value(&sym, &group) - l_sym).abs() < 1e-5);
+    // Chunked gradients (chunks of whole groups) give the whole batch's loss,
+    // and a single-process step trains on groups too.
+    assert!((sym.gradients(&traj).loss - l_sym).abs() < 1e-5);
+    let mut learner = Learner::new(&cfg, optim(g), 3, &device());
+    let (stats, _) = learner.sample_and_step(&refs, &mut Pcg64::seed(6));
+    assert!(stats.loss.is_finite() && learner.step == 1);
+}

@@ -329,6 +329,14 @@ impl ServeConfig {
             );
         }
         self.optim.check().map_err(anyhow::Error::msg)?;
+        let g = self.optim.symmetries;
+        for (name, v) in [("batch_size", self.batch_size), ("actor_batch", self.actor_batch)] {
+            if !v.is_multiple_of(g) {
+                bail!(
+                    "{name} ({v}) must be a multiple of optim.symmetries ({g}): instances train in groups of their symmetric copies"
+                );
+            }
+        }
         if self.max_time.is_some_and(|t| t <= 0.0 || t.is_nan()) {
             bail!("max_time must be a positive number of seconds");
         }
@@ -426,6 +434,15 @@ mod tests {
         std::fs::write(&path, "[optim]\nlr_milestones = [500, 300]\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("optim.lr_milestones"), "{e}");
+        std::fs::write(&path, "actor_batch = 30\n[optim]\nsymmetries = 3\n").unwrap();
+        let e = format!("{:#}", args.resolve().unwrap_err());
+        assert!(
+            e.contains("batch_size (16)") && e.contains("optim.symmetries (3)"),
+            "{e}"
+        );
+        std::fs::write(&path, "[optim]\nsymmetries = 9\n").unwrap();
+        let e = format!("{:#}", args.resolve().unwrap_err());
+        assert!(e.contains("optim.symmetries must be between 1"), "{e}");
         std::fs::write(&path, "problem = \"pdp7-cluster\"\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("pdp7"), "{e}");

@@ -2,7 +2,7 @@
 //! encoder pass serves both them and the teacher-forced pass.
 
 use super::{Learner, StepStats, Trajectories, encode_as_given};
-use crate::actor::{WorkerId, batch_instances, batch_rollout_rng};
+use crate::actor::{WorkerId, batch_instances, batch_rollout_rng, symmetric_copies};
 use crate::instance::Instance;
 use crate::model::PomoStart;
 use crate::rng::Pcg64;
@@ -65,7 +65,9 @@ impl Learner {
 /// worker), and the loop tests and benchmarks use. Step s trains on batch 0
 /// of actor 0, worker 0 under weights version s (the instances and random
 /// stream of [`crate::actor::generate_batch`]): `batch_size` fresh instances
-/// of `class` with POMO sampling rollouts from the current weights.
+/// of `class` with POMO sampling rollouts from the current weights (with
+/// [`super::OptimConfig::symmetries`] > 1, `batch_size / symmetries` fresh
+/// ones and their symmetric copies).
 pub fn train_single_process(
     learner: &mut Learner,
     class: crate::ProblemClass,
@@ -76,7 +78,8 @@ pub fn train_single_process(
     let id = WorkerId { actor: 0, worker: 0 };
     for _ in 0..steps {
         let (version, seed) = (learner.step, learner.seed);
-        let insts = batch_instances(class, batch_size, seed, id, version, 0);
+        let g = learner.config.symmetries.max(1);
+        let insts = symmetric_copies(batch_instances(class, batch_size / g, seed, id, version, 0), g);
         let refs: Vec<&Instance> = insts.iter().collect();
         let (stats, _) = learner.sample_and_step(&refs, &mut batch_rollout_rng(seed, id, version, 0));
         on_step(&stats);

@@ -67,6 +67,13 @@ impl Link {
         if c.instances_per_batch == 0 {
             return Err("run config: instances_per_batch is 0".into());
         }
+        let symmetries = c.symmetries.max(1);
+        if symmetries > 8 || !c.instances_per_batch.is_multiple_of(symmetries) {
+            return Err(format!(
+                "run config: symmetries {} (at most 8, dividing instances_per_batch {})",
+                c.symmetries, c.instances_per_batch
+            ));
+        }
         let mut s = self.state.lock().expect("link lock");
         if s.config.as_ref().is_some_and(|(old, ..)| old.session != c.session) {
             // Weights of another learner belong to another model.
@@ -271,5 +278,26 @@ mod tests {
         link.set_weights(&notice).unwrap();
         link.set_weights(&weights_message(4, bytes, 1, false)).unwrap();
         assert_eq!(ready_within(&link, Duration::from_millis(50)), Some(4));
+    }
+
+    #[test]
+    fn a_config_whose_symmetries_do_not_divide_its_batches_is_refused() {
+        let (link, _rx) = Link::new(Backend::Flex);
+        let config = |symmetries| v1::RunConfig {
+            problem: "pdp10-cluster".into(),
+            model: Some(model_to_wire(&tiny())),
+            instances_per_batch: 8,
+            session: 1,
+            symmetries,
+            ..Default::default()
+        };
+        for bad in [3, 16] {
+            let e = link.set_config(config(bad)).unwrap_err();
+            assert!(e.contains(&format!("symmetries {bad}")), "{e}");
+        }
+        assert_eq!(link.config(), None, "a refused config is not adopted");
+        for good in [0, 1, 4, 8] {
+            link.set_config(config(good)).unwrap();
+        }
     }
 }

@@ -134,6 +134,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     learner.config.lr = cfg.optim.lr;
     learner.config.lr_milestones = cfg.optim.lr_milestones.clone();
     learner.config.lr_gamma = cfg.optim.lr_gamma;
+    learner.config.symmetries = cfg.optim.symmetries;
     std::fs::write(log_dir.join("run.toml"), toml::to_string(cfg)?)?;
     let validation = match &cfg.validate {
         Some(v) => Some(Validation::read(v)?),
@@ -155,6 +156,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         actor_id: 0,
         session,
         nonce: 0,
+        symmetries: cfg.optim.symmetries as u32,
     };
     let first = weights_message(learner.step, learner.weights()?, session, false);
     // One training batch's worth of actor batches may wait in the inbox:
@@ -253,7 +255,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut intake = Intake {
         n,
         per_instance,
-        assembler: Assembler::new(cfg.batch_size, cfg.max_staleness),
+        assembler: Assembler::new(cfg.batch_size, cfg.max_staleness).with_symmetries(cfg.optim.symmetries),
         actors: BTreeMap::new(),
         p_stay: Vec::new(),
         events: Vec::new(),
