@@ -288,6 +288,13 @@ impl Assembler {
         self.accounting.rejected[idx] += trajectories;
     }
 
+    /// Counts trajectories that arrived after the learner stopped taking
+    /// batches (see [`crate::transport::Hub::close_intake`]).
+    pub fn count_dropped_at_shutdown(&mut self, trajectories: u64) {
+        self.accounting.received += trajectories;
+        self.accounting.dropped_at_shutdown += trajectories;
+    }
+
     /// Instances waiting.
     pub fn pending_instances(&self) -> usize {
         self.pending_instances

@@ -45,6 +45,13 @@ pub struct Hub {
     /// instead of producing trajectories that would go stale in a queue.
     queued: AtomicUsize,
     max_queued: usize,
+    /// Set by [`Hub::close_intake`] when the training loop has stopped: from
+    /// then on batches are counted in `late` instead of queued. Behind a lock
+    /// taken by every submit, so none slips into the inbox after the loop's
+    /// final drain.
+    intake_closed: Mutex<bool>,
+    /// Trajectories (as their messages claimed) submitted after the intake closed.
+    late: AtomicU64,
     /// Messages and calls refused before a batch could be checked: per
     /// reason, how many and the newest one's detail (for the log).
     refusals: Mutex<[(u64, Option<String>); Refusal::ALL.len()]>,
@@ -121,6 +128,8 @@ impl Hub {
             grpc_watchers: AtomicUsize::new(0),
             queued: AtomicUsize::new(0),
             max_queued: max_queued.max(1),
+            intake_closed: Mutex::new(false),
+            late: AtomicU64::new(0),
             refusals: Default::default(),
         };
         (Arc::new(hub), rx)
@@ -172,13 +181,43 @@ impl Hub {
         recent.max(self.grpc_watchers.load(Ordering::Relaxed))
     }
 
-    /// Hands a received batch to the training loop.
-    pub fn submit(&self, batch: v1::TrajectoryBatch, tally: Option<Arc<PushTally>>) {
+    /// Hands a received batch to the training loop; returns false when the
+    /// loop has stopped taking them ([`Hub::close_intake`]): the batch is
+    /// then counted as dropped at shutdown ([`Hub::late_trajectories`]).
+    pub fn submit(&self, batch: v1::TrajectoryBatch, tally: Option<Arc<PushTally>>) -> bool {
         self.saw(batch.actor_id);
+        let closed = self.intake_closed.lock().expect("hub lock");
+        if *closed {
+            self.late.fetch_add(batch.rollouts.len() as u64, Ordering::Relaxed);
+            if let Some(t) = tally {
+                t.processed.fetch_add(1, Ordering::Relaxed);
+            }
+            return false;
+        }
         self.queued.fetch_add(1, Ordering::Relaxed);
         // The loop outlives the transports; a send error means it is gone
         // and nobody is left to train on the batch.
         let _ = self.inbox.send(Inbound { batch, tally });
+        true
+    }
+
+    /// The training loop has stopped: every later batch is counted, not
+    /// queued, so that the loop's final drain of the inbox sees all that was
+    /// queued, and transports may read on (actors are never left blocked on
+    /// a learner that no longer reads) without the count growing unseen.
+    pub fn close_intake(&self) {
+        *self.intake_closed.lock().expect("hub lock") = true;
+    }
+
+    /// Whether [`Hub::close_intake`] was called.
+    pub fn intake_closed(&self) -> bool {
+        *self.intake_closed.lock().expect("hub lock")
+    }
+
+    /// Trajectories submitted after [`Hub::close_intake`]; final once the
+    /// transports have stopped.
+    pub fn late_trajectories(&self) -> u64 {
+        self.late.load(Ordering::Relaxed)
     }
 
     /// The training loop took a batch out of the inbox.
@@ -186,9 +225,10 @@ impl Hub {
         self.queued.fetch_sub(1, Ordering::Relaxed);
     }
 
-    /// Whether the transports should read more batches now.
+    /// Whether the transports should read more batches now (always once the
+    /// intake is closed: what they read is then only counted).
     pub fn has_room(&self) -> bool {
-        self.queued.load(Ordering::Relaxed) < self.max_queued
+        self.queued.load(Ordering::Relaxed) < self.max_queued || self.intake_closed()
     }
 
     /// Counts a refused message or call; `detail` says what was wrong.
@@ -273,5 +313,40 @@ pub struct WatcherGuard(Arc<Hub>);
 impl Drop for WatcherGuard {
     fn drop(&mut self) {
         self.0.grpc_watchers.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch(rollouts: usize) -> v1::TrajectoryBatch {
+        v1::TrajectoryBatch {
+            rollouts: vec![v1::Rollout::default(); rollouts],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn after_the_intake_closes_batches_are_counted_not_queued_and_nothing_blocks() {
+        let (hub, inbox) = Hub::new(v1::RunConfig::default(), v1::Weights::default(), 0, 2);
+        assert!(hub.submit(batch(3), None) && hub.submit(batch(3), None));
+        assert!(!hub.has_room(), "two of two queued: transports wait");
+        hub.close_intake();
+        assert!(hub.has_room(), "a closed intake never leaves an actor blocked");
+        let tally = Arc::new(PushTally::default());
+        assert!(!hub.submit(batch(5), Some(tally.clone())));
+        assert!(!hub.submit(batch(7), None));
+        assert_eq!(hub.late_trajectories(), 12);
+        assert_eq!(
+            tally.processed.load(Ordering::Relaxed),
+            1,
+            "the stream's summary need not wait for it"
+        );
+        // The inbox holds exactly what was queued before the close.
+        assert_eq!(
+            inbox.try_iter().map(|i| i.batch.rollouts.len()).collect::<Vec<_>>(),
+            [3, 3]
+        );
     }
 }

@@ -412,7 +412,10 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     let interrupted = stop.load(Ordering::Relaxed);
     progress.bar.finish_and_clear();
 
-    // Whatever arrived but was not trained on is counted, never silently lost.
+    // Whatever arrived but was not trained on is counted, never silently lost:
+    // once the intake is closed nothing more enters the inbox (later arrivals
+    // are counted by the hub, added below), so this drain sees all of it.
+    hub.close_intake();
     while let Ok(inb) = inbox.try_recv() {
         intake.receive(&hub, inb, learner.step);
     }
@@ -437,6 +440,18 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         last_val = Some(r.mean_cost);
         log.eval(&r)?;
     }
+    // Tell actors the run is over, give them a moment, then stop serving;
+    // then the count of what arrived after the intake closed is final.
+    hub.finish();
+    let _ = ipc_thread.join();
+    let restarts = supervisor.as_mut().map_or(0, |s| s.stop());
+    let _ = shutdown_tx.send(());
+    rt.block_on(async {
+        let _ = tokio::time::timeout(Duration::from_secs(2), server).await;
+    });
+    rt.shutdown_timeout(Duration::from_millis(200));
+    intake.assembler.count_dropped_at_shutdown(hub.late_trajectories());
+
     for e in intake
         .events
         .drain(..)
@@ -463,16 +478,6 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     if let (Some(c), Some(v)) = (last_val, &cfg.validate) {
         eprintln!("learner: validation {}: greedy mean cost {c:.4}", v.display());
     }
-
-    // Tell actors the run is over, give them a moment, then stop serving.
-    hub.finish();
-    let _ = ipc_thread.join();
-    let restarts = supervisor.as_mut().map_or(0, |s| s.stop());
-    let _ = shutdown_tx.send(());
-    rt.block_on(async {
-        let _ = tokio::time::timeout(Duration::from_secs(2), server).await;
-    });
-    rt.shutdown_timeout(Duration::from_millis(200));
 
     let acc: Accounting = intake.assembler.accounting.clone();
     let summary = Summary {
