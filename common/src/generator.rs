@@ -29,6 +29,18 @@ impl Distribution {
             Distribution::Uniform => "uniform",
         }
     }
+
+    /// How many of the unit square's symmetries, in
+    /// [`crate::model::features::symmetry`]'s order, map this generator's
+    /// distribution onto itself: all 8 for `uniform`; for `cluster`
+    /// (pickups around (0.25, 0.25), deliveries around (0.75, 0.75)) only
+    /// the identity and the swap of x and y, the others move the clusters.
+    pub fn symmetries_kept(self) -> usize {
+        match self {
+            Distribution::Cluster => 2,
+            Distribution::Uniform => 8,
+        }
+    }
 }
 
 impl fmt::Display for Distribution {
@@ -206,5 +218,40 @@ mod tests {
         assert_eq!(a, b);
         assert_ne!(a[0].coords(), other[0].coords());
         assert_eq!(a[4].name, "pdp14-uniform-3-0004");
+    }
+
+    /// The symmetries a class keeps leave the mean pickup and delivery where
+    /// the generator puts them; the next one does not.
+    #[test]
+    fn symmetries_kept_map_the_distribution_onto_itself() {
+        use crate::model::features::symmetry;
+        for d in Distribution::ALL {
+            let insts: Vec<_> = Generator::new(ProblemClass::new(10, d), 3).take(200).collect();
+            let mean = |s: usize, pick: fn(&crate::Instance) -> &[[f32; 2]]| -> [f32; 2] {
+                let pts: Vec<[f32; 2]> = insts
+                    .iter()
+                    .flat_map(|i| pick(i).iter().map(|&p| symmetry(s, p)))
+                    .collect();
+                let k = pts.len() as f32;
+                [
+                    pts.iter().map(|p| p[0]).sum::<f32>() / k,
+                    pts.iter().map(|p| p[1]).sum::<f32>() / k,
+                ]
+            };
+            let moved = |s: usize| {
+                let (p0, d0) = (mean(0, crate::Instance::pickups), mean(0, crate::Instance::deliveries));
+                let (ps, ds) = (mean(s, crate::Instance::pickups), mean(s, crate::Instance::deliveries));
+                [p0[0] - ps[0], p0[1] - ps[1], d0[0] - ds[0], d0[1] - ds[1]]
+                    .iter()
+                    .fold(0f32, |m, v| m.max(v.abs()))
+            };
+            let kept = d.symmetries_kept();
+            for s in 0..kept {
+                assert!(moved(s) < 0.02, "{d}: symmetry {s} moved the means by {}", moved(s));
+            }
+            if kept < 8 {
+                assert!(moved(kept) > 0.2, "{d}: symmetry {kept} keeps the means");
+            }
+        }
     }
 }

@@ -143,6 +143,13 @@ fn an_actor_workers_batch_is_reproducible_valid_and_labelled() {
     assert_eq!((a.weights_version, a.actor_id, a.per_instance), (7, 1, N));
     assert!(p_stay.is_some_and(|p| (0.0..=1.0).contains(&p)));
     assert_eq!(validate(&a, N, N), Ok(()));
+    // With symmetries: 2 fresh instances, each followed by its 3 copies.
+    let (s, _) = generate_batch(&policy, 7, class, 8, 4, 42, id, 5);
+    assert_eq!(s.instances.len(), 8);
+    assert_eq!(s.instances[0], a.instances[0], "the same fresh instances first");
+    assert_eq!(s.instances[4], a.instances[1]);
+    assert_eq!(validate(&s, N, N), Ok(()));
+    assert_eq!(common::actor_batch::validate_symmetric(&s, 4), Ok(()));
 }
 
 /// `honest`'s batch with each instance followed by its first `g` symmetric
