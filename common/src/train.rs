@@ -49,10 +49,11 @@ pub struct OptimConfig {
     /// symmetric baseline (Kim et al. 2022). A batch's instances then come in
     /// groups of this many, an instance and its copies, and the baseline is
     /// the mean over the group's `symmetries x n` rollouts instead of the
-    /// instance's n. Tours are as long in every copy, so a copy whose
+    /// instance's n. Every copy has the same optimum, so a copy whose
     /// rollouts are all worse than its group's is pushed off them even when
     /// its n starts agree with each other (where POMO's baseline gives them
-    /// no signal).
+    /// no signal). Only symmetries that keep the generator's distribution
+    /// make sense ([`crate::Distribution::symmetries_kept`]).
     pub symmetries: usize,
 }
 

@@ -302,6 +302,18 @@ pub fn model_flag(json: &str) -> Result<PolicyConfig> {
     serde_json::from_str(json).context("--model: not a policy configuration")
 }
 
+/// Warns (on stderr) when `symmetries` trains `problem` on copies its
+/// generator never draws (see [`common::Distribution::symmetries_kept`]).
+pub fn warn_symmetries(problem: ProblemClass, symmetries: usize) {
+    let kept = problem.distribution.symmetries_kept();
+    if symmetries > kept {
+        eprintln!(
+            "learner: warning: {symmetries} symmetries train {problem} on copies its generator never draws: \
+             only its first {kept} map the distribution onto itself (try {kept})"
+        );
+    }
+}
+
 fn read_config(path: &Path) -> Result<ServeConfig> {
     let text = std::fs::read_to_string(path).with_context(|| format!("--config {}", path.display()))?;
     toml::from_str(&text).with_context(|| format!("--config {}", path.display()))

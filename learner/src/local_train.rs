@@ -33,6 +33,13 @@ pub struct LocalTrain {
     /// The factor applied at each of --lr-milestones.
     #[arg(long, default_value_t = 0.1)]
     pub lr_gamma: f64,
+    /// Train each instance with its images under the first K of the unit
+    /// square's 8 symmetries, all sharing one baseline (Sym-NCO; see the
+    /// README's `optim.symmetries`): 8 for `uniform`, 2 for `cluster`.
+    /// --batch-size must be a multiple of it [default: 1; with --resume, the
+    /// checkpoint's unless given].
+    #[arg(long, value_name = "K")]
+    pub symmetries: Option<usize>,
     /// Policy configuration as JSON (fields of PolicyConfig; missing ones take the paper's defaults).
     #[arg(long, value_name = "JSON")]
     pub model: Option<String>,
@@ -66,11 +73,16 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         lr: t.lr.unwrap_or(OptimConfig::default().lr),
         lr_milestones: t.lr_milestones.clone(),
         lr_gamma: t.lr_gamma,
+        symmetries: t.symmetries.unwrap_or(1),
         ..OptimConfig::default()
     };
-    optim
-        .check()
-        .map_err(|e| anyhow::anyhow!(e.replace("optim.lr_", "--lr-").replace("optim.lr", "--lr")))?;
+    optim.check().map_err(|e| {
+        anyhow::anyhow!(
+            e.replace("optim.lr_", "--lr-")
+                .replace("optim.lr", "--lr")
+                .replace("optim.symmetries", "--symmetries")
+        )
+    })?;
     let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
     let mut learner = if t.resume {
         let mut l = Learner::load(&t.out, &device).with_context(|| "--resume")?;
@@ -83,6 +95,9 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         if !t.lr_milestones.is_empty() {
             l.config.lr_milestones = optim.lr_milestones.clone();
             l.config.lr_gamma = optim.lr_gamma;
+        }
+        if t.symmetries.is_some() {
+            l.config.symmetries = optim.symmetries;
         }
         l
     } else if let Some(from) = &t.init_from {
@@ -101,6 +116,14 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         cfg.validate().map_err(anyhow::Error::msg).context("--model")?;
         Learner::new(&cfg, optim, t.seed, &device)
     };
+    let g = learner.config.symmetries;
+    if !t.batch_size.is_multiple_of(g) {
+        bail!(
+            "--batch-size ({}) must be a multiple of --symmetries ({g})",
+            t.batch_size
+        );
+    }
+    crate::config::warn_symmetries(t.problem, g);
     // On a terminal a live bar; otherwise (logs, CI) one line per checkpoint.
     let tty = std::io::stderr().is_terminal();
     let bar = if tty {

@@ -224,6 +224,41 @@ fn train_then_eval_with_the_model_solver() {
         p(&warm),
     ]);
     assert!(!o.status.success() && text(&o).contains("--resume"), "{}", text(&o));
+    // The symmetric baseline: a batch that is no multiple of it is refused,
+    // naming the flag; given with --resume it replaces the checkpoint's.
+    let resume_with = |k: &str| {
+        learner(&[
+            "train",
+            "--problem",
+            "pdp10-cluster",
+            "--steps",
+            "1",
+            "--batch-size",
+            "8",
+            "--symmetries",
+            k,
+            "--out",
+            p(&warm),
+            "--resume",
+        ])
+    };
+    let o = resume_with("3");
+    assert!(
+        !o.status.success() && text(&o).contains("multiple of --symmetries (3)"),
+        "{}",
+        text(&o)
+    );
+    let o = resume_with("2");
+    assert!(o.status.success() && !text(&o).contains("warning"), "{}", text(&o));
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(warm.join("state.json")).unwrap()).unwrap();
+    assert_eq!(state["optim"]["symmetries"].as_u64(), Some(2), "{state}");
+    let o = resume_with("8");
+    assert!(
+        o.status.success() && text(&o).contains("only its first 2"),
+        "{}",
+        text(&o)
+    );
     let data = data_dir().join("pdp10-cluster-v.jsonl");
     let insts = common::data::read_instances(&data).unwrap().items;
     for decode in [

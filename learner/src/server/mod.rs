@@ -193,14 +193,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     }));
     let ipc_stop = Arc::new(AtomicBool::new(false));
     let ipc_thread = ipc::serve_learner(hub.clone(), ipc_stop.clone())?;
-    let kept = cfg.problem.distribution.symmetries_kept();
-    if cfg.optim.symmetries > kept {
-        eprintln!(
-            "learner: warning: optim.symmetries = {} trains {} on copies its generator never draws: \
-             only its first {kept} symmetries map the distribution onto itself (try symmetries = {kept})",
-            cfg.optim.symmetries, cfg.problem
-        );
-    }
+    crate::config::warn_symmetries(cfg.problem, cfg.optim.symmetries);
     eprintln!(
         "learner: run `{}` ({}), gRPC on {grpc_address}{} (actor --learner http://HOST:PORT --run {0}), \
          shared memory for local actors (actor --run {0}); logs in {}",
