@@ -38,10 +38,12 @@ fn a_flooding_client_meets_backpressure_and_the_run_goes_on() {
     push.abort();
     let a = accounting_holds(dir.path());
     // 6 steps of 32 instances = 24 batches of 8, plus the inbox (4) and the
-    // one the push handler holds while it waits for room: far from the 400
-    // sent. The loop reads only up to a step's worth from the inbox, so
-    // nothing piles up beyond it (when it drained the whole inbox, a loaded
-    // CI run read 33).
+    // one the push handler may read as the intake closes (counted as dropped
+    // at shutdown): far from the 400 sent. The loop reads only up to a step's
+    // worth from the inbox, so nothing piles up beyond it (when it drained
+    // the whole inbox, a loaded CI run read 33), and the intake closes before
+    // the final drain, so that drain frees no room for more (before it did,
+    // a CI run read 30).
     let batches_read = a.received / 40;
     assert!(a.trained == 6 * 32 * 5, "{a:?}");
     assert!(

@@ -36,16 +36,14 @@ impl Learner for LearnerService {
         let mut stream = request.into_inner();
         let tally = Arc::new(PushTally::default());
         let mut sent = 0u64;
-        // The learner has stopped training: the rest of the stream is not
-        // read (so not received, nor counted), and the status says why.
-        let closing = || Status::unavailable("the learner is shutting down; the rest of this stream was not read");
         loop {
-            // Backpressure: unread messages stay in HTTP/2's window, so the actor waits.
-            while !self.hub.has_room() {
+            // Backpressure: unread messages stay in HTTP/2's window, so the
+            // actor waits. Once the learner is stopping (intake closed),
+            // nothing more is read: the actor hears that the run is finished
+            // on its weights stream, so this stream is not ended under it
+            // (an actor told to retry would miss that and retry forever).
+            while !self.hub.has_room() || self.hub.intake_closed() {
                 tokio::time::sleep(Duration::from_millis(5)).await;
-            }
-            if self.hub.intake_closed() {
-                return Err(closing());
             }
             let batch = match stream.message().await {
                 Ok(Some(b)) => b,
@@ -53,10 +51,8 @@ impl Learner for LearnerService {
                 Err(status) => return Err(self.refused_message(status)),
             };
             self.check_caller(batch.protocol_version, &batch.run, "batch")?;
-            // A batch read just as the intake closed is counted as dropped at shutdown.
-            if !self.hub.submit(batch, Some(tally.clone())) {
-                return Err(closing());
-            }
+            // One read just as the intake closed is counted as dropped at shutdown.
+            self.hub.submit(batch, Some(tally.clone()));
             sent += 1;
         }
         // The summary reports what the learner made of every batch.

@@ -181,10 +181,10 @@ impl Hub {
         recent.max(self.grpc_watchers.load(Ordering::Relaxed))
     }
 
-    /// Hands a received batch to the training loop; returns false when the
-    /// loop has stopped taking them ([`Hub::close_intake`]): the batch is
-    /// then counted as dropped at shutdown ([`Hub::late_trajectories`]).
-    pub fn submit(&self, batch: v1::TrajectoryBatch, tally: Option<Arc<PushTally>>) -> bool {
+    /// Hands a received batch to the training loop, or, once the loop has
+    /// stopped taking them ([`Hub::close_intake`]), counts it as dropped at
+    /// shutdown ([`Hub::late_trajectories`]).
+    pub fn submit(&self, batch: v1::TrajectoryBatch, tally: Option<Arc<PushTally>>) {
         self.saw(batch.actor_id);
         let closed = self.intake_closed.lock().expect("hub lock");
         if *closed {
@@ -192,19 +192,18 @@ impl Hub {
             if let Some(t) = tally {
                 t.processed.fetch_add(1, Ordering::Relaxed);
             }
-            return false;
+            return;
         }
         self.queued.fetch_add(1, Ordering::Relaxed);
         // The loop outlives the transports; a send error means it is gone
         // and nobody is left to train on the batch.
         let _ = self.inbox.send(Inbound { batch, tally });
-        true
     }
 
     /// The training loop has stopped: every later batch is counted, not
     /// queued, so that the loop's final drain of the inbox sees all that was
-    /// queued, and transports may read on (actors are never left blocked on
-    /// a learner that no longer reads) without the count growing unseen.
+    /// queued. Shared memory reads on (a local actor blocked on a full
+    /// buffer would not see the run finish); gRPC stops reading.
     pub fn close_intake(&self) {
         *self.intake_closed.lock().expect("hub lock") = true;
     }
@@ -226,7 +225,8 @@ impl Hub {
     }
 
     /// Whether the transports should read more batches now (always once the
-    /// intake is closed: what they read is then only counted).
+    /// intake is closed: what is read then is only counted; gRPC checks
+    /// [`Hub::intake_closed`] too).
     pub fn has_room(&self) -> bool {
         self.queued.load(Ordering::Relaxed) < self.max_queued || self.intake_closed()
     }
@@ -330,13 +330,14 @@ mod tests {
     #[test]
     fn after_the_intake_closes_batches_are_counted_not_queued_and_nothing_blocks() {
         let (hub, inbox) = Hub::new(v1::RunConfig::default(), v1::Weights::default(), 0, 2);
-        assert!(hub.submit(batch(3), None) && hub.submit(batch(3), None));
+        hub.submit(batch(3), None);
+        hub.submit(batch(3), None);
         assert!(!hub.has_room(), "two of two queued: transports wait");
         hub.close_intake();
         assert!(hub.has_room(), "a closed intake never leaves an actor blocked");
         let tally = Arc::new(PushTally::default());
-        assert!(!hub.submit(batch(5), Some(tally.clone())));
-        assert!(!hub.submit(batch(7), None));
+        hub.submit(batch(5), Some(tally.clone()));
+        hub.submit(batch(7), None);
         assert_eq!(hub.late_trajectories(), 12);
         assert_eq!(
             tally.processed.load(Ordering::Relaxed),

@@ -250,9 +250,7 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
                     },
                     BATCH => match v1::TrajectoryBatch::decode(body) {
                         Ok(b) => match check_peer(b.protocol_version, &b.run, hub.run()) {
-                            Ok(()) => {
-                                hub.submit(b, None);
-                            }
+                            Ok(()) => hub.submit(b, None),
                             Err(e) => refused(&hub, &mut warned, (&e).into(), format!("batch: {e}")),
                         },
                         Err(e) => refused(&hub, &mut warned, Refusal::Malformed, format!("trajectory batch: {e}")),
