@@ -239,10 +239,12 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
         let mut warned = false;
         loop {
             let mut hellos = Vec::new();
-            // Backpressure: what stays unread fills the actors' buffers, so they wait.
+            // Backpressure: what stays unread fills the actors' buffers, so they
+            // wait. Once the learner is stopping, everything is read (and only
+            // counted): an actor blocked on a full buffer would not see the run finish.
             let busy = drain(
                 &inbox,
-                || hub.has_room(),
+                || hub.has_room() || hub.intake_closed(),
                 |kind, body| match kind {
                     HELLO => match v1::ActorHello::decode(body) {
                         Ok(h) => hellos.push(h),
