@@ -162,7 +162,6 @@ pub fn validate(batch: &ActorBatch, n_pairs: usize, per_instance: usize) -> Resu
 /// rollouts share one baseline. An actor that ignored the setting would
 /// otherwise have its instances trained as if they were copies.
 pub fn validate_symmetric(batch: &ActorBatch, symmetries: usize) -> Result<(), Rejection> {
-    use crate::model::features::symmetry;
     if symmetries <= 1 {
         return Ok(());
     }
@@ -176,12 +175,13 @@ pub fn validate_symmetric(batch: &ActorBatch, symmetries: usize) -> Result<(), R
         ));
     }
     for (g, group) in batch.instances.chunks(symmetries).enumerate() {
-        let base = group[0].coords();
-        for (s, inst) in group.iter().enumerate().skip(1) {
-            let same = base
+        let expected = crate::actor::symmetric_copies(vec![group[0].clone()], symmetries);
+        for (s, (inst, want)) in group.iter().zip(&expected).enumerate().skip(1) {
+            let same = want
+                .coords()
                 .iter()
                 .zip(inst.coords())
-                .all(|(&p, q)| symmetry(s, p).iter().zip(q).all(|(a, b)| (a - b).abs() <= 1e-6));
+                .all(|(p, q)| p.iter().zip(q).all(|(a, b)| (a - b).abs() <= 1e-6));
             if !same {
                 return Err(reject(
                     RejectReason::NotSymmetric,

@@ -326,7 +326,7 @@ mod tests {
     }
 
     #[test]
-    fn after_the_intake_closes_batches_are_counted_not_queued_and_nothing_blocks() {
+    fn after_the_intake_closes_batches_are_counted_not_queued() {
         let (hub, inbox) = Hub::new(v1::RunConfig::default(), v1::Weights::default(), 0, 2);
         hub.submit(batch(3), None);
         hub.submit(batch(3), None);
