@@ -78,6 +78,17 @@ pub struct OptimConfig {
     /// teach it nothing better than it has; sampled ones still can. It costs
     /// 8 x this many more decoded tours per instance and step.
     pub imitation_samples: usize,
+    /// With [`OptimConfig::self_imitation`] on, improve each target with the
+    /// heuristic solver's precedence-preserving local search
+    /// ([`crate::solver::local_search`]) before it is imitated. The policy's
+    /// best tours are often a few moves from far better ones (pdp10-uniform
+    /// at step 17235: x8 and 16-sample targets 0.66 % above the heuristic
+    /// solver's tours, 0.03 % after local search; pdp20-uniform 2.6 -> 0.8 %),
+    /// so the term teaches what the policy could not find by itself. The
+    /// policy still proposes every tour (an improvement operator, as a search
+    /// in AlphaZero's policy iteration); the search costs about 1 ms per
+    /// instance at pdp20, against the eight views' decoding.
+    pub imitation_search: bool,
 }
 
 impl Default for OptimConfig {
@@ -93,6 +104,7 @@ impl Default for OptimConfig {
             leader_weight: 1.0,
             self_imitation: 0.0,
             imitation_samples: 0,
+            imitation_search: false,
         }
     }
 }
@@ -138,6 +150,11 @@ impl OptimConfig {
                 "optim.imitation_samples = {} needs optim.self_imitation > 0 (it chooses that term's targets)",
                 self.imitation_samples
             ));
+        }
+        if self.imitation_search && self.self_imitation == 0.0 {
+            return Err(
+                "optim.imitation_search = true needs optim.self_imitation > 0 (it improves that term's targets)".into(),
+            );
         }
         if self.lr_milestones.windows(2).any(|w| w[0] >= w[1]) {
             return Err(format!(
@@ -287,7 +304,8 @@ impl Learner {
     /// w = min(1, pi/mu), detached, for trajectories from older weights;
     /// loss = -mean(w * advantage * log pi)
     ///        - self_imitation * mean over instances of log pi(x8 best tour)
-    ///        (the best of greedy and, with `imitation_samples`, sampling).
+    ///        (the best of greedy and, with `imitation_samples`, sampling;
+    ///        with `imitation_search`, improved by local search).
     /// Returns (loss, w).
     pub fn loss(&self, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
         let enc = encode_as_given(&self.model, &traj.instances);
@@ -317,7 +335,10 @@ impl Learner {
         if self.config.self_imitation == 0.0 {
             return (loss, weight);
         }
-        let best = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
+        let mut best = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
+        if self.config.imitation_search {
+            best = best.improved_by_local_search();
+        }
         let imitation = self.log_probs_of(model, enc, &best).mean().neg();
         (loss + imitation.mul_scalar(self.config.self_imitation), weight)
     }
@@ -563,6 +584,24 @@ impl<'a> Trajectories<'a> {
             behaviour_log_prob: best.iter().map(|r| r.log_prob).collect(),
             costs: best.iter().map(|r| r.cost).collect(),
         }
+    }
+
+    /// Every tour improved by the heuristic solver's local search (never
+    /// longer). The behaviour log-probabilities of the tours it changed become
+    /// NaN: the policy did not decode those, so no importance weight may use them.
+    pub fn improved_by_local_search(mut self) -> Self {
+        let p = self.per_instance;
+        for (k, tour) in self.actions.iter_mut().enumerate() {
+            let inst = self.instances[k / p];
+            let better = crate::solver::local_search(inst, tour);
+            let cost = crate::tour_cost(inst, &better);
+            if cost < self.costs[k] {
+                *tour = better;
+                self.costs[k] = cost;
+                self.behaviour_log_prob[k] = f64::NAN;
+            }
+        }
+        self
     }
 
     /// Per instance, the shorter tour of `self` and `other` (one tour per

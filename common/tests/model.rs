@@ -844,3 +844,58 @@ fn imitation_samples_add_the_eight_views_sampled_tours_to_the_targets() {
     // Else the test could not tell sampled targets from greedy ones.
     assert!(improved > 0, "16 samples per view beat greedy on none of the instances");
 }
+
+#[test]
+fn imitation_search_teaches_the_targets_improved_by_local_search() {
+    let insts = instances(6, Distribution::Uniform, 37, 4);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let optim = |imitation_search| OptimConfig {
+        self_imitation: 0.5,
+        imitation_search,
+        ..OptimConfig::default()
+    };
+    let (plain, searching) = (
+        Learner::new(&cfg, optim(false), 4, &device()),
+        Learner::new(&cfg, optim(true), 4, &device()),
+    );
+    let policy = plain.inference_model();
+    let targets = Trajectories::imitation_targets(&policy, &refs, 0);
+    let improved = Trajectories::imitation_targets(&policy, &refs, 0).improved_by_local_search();
+    let mut shorter = 0;
+    for (i, inst) in refs.iter().enumerate() {
+        check_tour(inst, &improved.actions[i]).unwrap();
+        let searched = common::solver::local_search(inst, &targets.actions[i]);
+        assert_eq!(
+            improved.actions[i], searched,
+            "instance {i}: not the local search's tour"
+        );
+        assert!((tour_cost(inst, &improved.actions[i]) - improved.costs[i]).abs() < 1e-9);
+        assert!(improved.costs[i] <= targets.costs[i] + 1e-12);
+        shorter += usize::from(improved.costs[i] < targets.costs[i] - 1e-9);
+    }
+    // Else the test could not tell searched targets from the policy's own.
+    assert!(shorter > 0, "local search improved none of an untrained policy's tours");
+    let batch = rollout(&policy, &refs, &[0; 4], Decode::Sample(6), &mut Pcg64::seed(8));
+    let traj = Trajectories::from_rollouts(refs.clone(), &batch);
+    let value = |l: &Learner| l.loss(&traj).0.into_data().try_into_vec::<f32>().unwrap()[0] as f64;
+    let nll = |t: &Trajectories| {
+        -plain
+            .trajectory_log_probs(t)
+            .mean()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap()[0] as f64
+    };
+    // Both losses share POMO's term; they differ by W x the change in NLL.
+    let expected = value(&plain) + 0.5 * (nll(&improved) - nll(&targets));
+    let got = value(&searching);
+    assert!(
+        (got - expected).abs() < 1e-5 * expected.abs().max(1.0),
+        "{got} vs {expected}"
+    );
+    assert!(
+        (got - value(&plain)).abs() > 1e-6,
+        "the search changed nothing in the loss"
+    );
+}

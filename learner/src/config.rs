@@ -467,6 +467,15 @@ mod tests {
             e.contains("optim.imitation_samples = 16 needs optim.self_imitation > 0"),
             "{e}"
         );
+        std::fs::write(&path, "[optim]\nimitation_search = true\n").unwrap();
+        let e = format!("{:#}", args.resolve().unwrap_err());
+        assert!(
+            e.contains("optim.imitation_search = true needs optim.self_imitation > 0"),
+            "{e}"
+        );
+        std::fs::write(&path, "[optim]\nimitation_search = 1\n").unwrap();
+        let e = format!("{:#}", args.resolve().unwrap_err());
+        assert!(e.contains("imitation_search"), "{e}");
         std::fs::write(&path, "problem = \"pdp7-cluster\"\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("pdp7"), "{e}");

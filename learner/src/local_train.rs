@@ -56,6 +56,12 @@ pub struct LocalTrain {
     /// checkpoint's unless given].
     #[arg(long, value_name = "K")]
     pub imitation_samples: Option<usize>,
+    /// Improve each self-imitation target with the heuristic solver's local
+    /// search before imitating it (see the README's
+    /// `optim.imitation_search`) [default: off; with --resume, the
+    /// checkpoint's unless given].
+    #[arg(long, value_name = "BOOL", num_args = 0..=1, default_missing_value = "true")]
+    pub imitation_search: Option<bool>,
     /// Policy configuration as JSON (fields of PolicyConfig; missing ones take the paper's defaults).
     #[arg(long, value_name = "JSON")]
     pub model: Option<String>,
@@ -93,6 +99,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         leader_weight: t.leader_weight.unwrap_or(1.0),
         self_imitation: t.self_imitation.unwrap_or(0.0),
         imitation_samples: t.imitation_samples.unwrap_or(0),
+        imitation_search: t.imitation_search.unwrap_or(false),
         ..OptimConfig::default()
     };
     // Errors name the flags, not the fields they set.
@@ -105,6 +112,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
                     .replace("optim.leader_weight", "--leader-weight")
                     .replace("optim.self_imitation", "--self-imitation")
                     .replace("optim.imitation_samples", "--imitation-samples")
+                    .replace("optim.imitation_search = true", "--imitation-search")
             )
         })
     };
@@ -137,6 +145,9 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         }
         if t.imitation_samples.is_some() {
             l.config.imitation_samples = optim.imitation_samples;
+        }
+        if t.imitation_search.is_some() {
+            l.config.imitation_search = optim.imitation_search;
         }
         check(&l.config)?;
         l
