@@ -590,16 +590,11 @@ impl<'a> Trajectories<'a> {
     /// longer). The behaviour log-probabilities of the tours it changed become
     /// NaN: the policy did not decode those, so no importance weight may use them.
     pub fn improved_by_local_search(mut self) -> Self {
-        let p = self.per_instance;
-        for (k, tour) in self.actions.iter_mut().enumerate() {
-            let inst = self.instances[k / p];
-            let better = crate::solver::local_search(inst, tour);
+        for k in 0..self.actions.len() {
+            let inst = self.instances[k / self.per_instance];
+            let better = crate::solver::local_search(inst, &self.actions[k]);
             let cost = crate::tour_cost(inst, &better);
-            if cost < self.costs[k] {
-                *tour = better;
-                self.costs[k] = cost;
-                self.behaviour_log_prob[k] = f64::NAN;
-            }
+            self.keep_if_shorter(k, better, cost, f64::NAN);
         }
         self
     }
@@ -608,14 +603,20 @@ impl<'a> Trajectories<'a> {
     /// instance each, of the same instances).
     fn shortest_with(mut self, other: Self) -> Self {
         assert_eq!((self.per_instance, other.per_instance), (1, 1));
-        for (i, (actions, cost)) in other.actions.into_iter().zip(other.costs).enumerate() {
-            if cost < self.costs[i] {
-                self.actions[i] = actions;
-                self.costs[i] = cost;
-                self.behaviour_log_prob[i] = other.behaviour_log_prob[i];
-            }
+        let rows = other.actions.into_iter().zip(other.costs).zip(other.behaviour_log_prob);
+        for (i, ((tour, cost), log_prob)) in rows.enumerate() {
+            self.keep_if_shorter(i, tour, cost, log_prob);
         }
         self
+    }
+
+    /// Row `k` becomes (`tour`, `cost`, `log_prob`) if `cost` is lower.
+    fn keep_if_shorter(&mut self, k: usize, tour: Vec<usize>, cost: f64, log_prob: f64) {
+        if cost < self.costs[k] {
+            self.actions[k] = tour;
+            self.costs[k] = cost;
+            self.behaviour_log_prob[k] = log_prob;
+        }
     }
 
     pub fn from_rollouts(instances: Vec<&'a Instance>, batch: &crate::rollout::RolloutBatch) -> Self {

@@ -861,7 +861,7 @@ fn imitation_search_teaches_the_targets_improved_by_local_search() {
     );
     let policy = plain.inference_model();
     let targets = Trajectories::imitation_targets(&policy, &refs, 0);
-    let improved = Trajectories::imitation_targets(&policy, &refs, 0).improved_by_local_search();
+    let improved = targets.clone().improved_by_local_search();
     let mut shorter = 0;
     for (i, inst) in refs.iter().enumerate() {
         check_tour(inst, &improved.actions[i]).unwrap();
