@@ -89,6 +89,15 @@ pub struct OptimConfig {
     /// in AlphaZero's policy iteration); the search costs about 1 ms per
     /// instance at pdp20, against the eight views' decoding.
     pub imitation_search: bool,
+    /// With [`OptimConfig::self_imitation`] on, teach one target per pickup
+    /// start instead of one per instance: for each start, the shortest tour
+    /// that begins there (over the same decoded tours, each improved by the
+    /// search with [`OptimConfig::imitation_search`]). Multi-start greedy is
+    /// the best of every start's argmax path, and one target per instance
+    /// teaches only the path of one start (pdp20-uniform at step 19632:
+    /// greedy 6.10 % where sample:1280 reaches 1.42 %). Costs n times the
+    /// targets' teacher-forced pass and search (their decoding is shared).
+    pub imitation_per_start: bool,
 }
 
 impl Default for OptimConfig {
@@ -105,6 +114,7 @@ impl Default for OptimConfig {
             self_imitation: 0.0,
             imitation_samples: 0,
             imitation_search: false,
+            imitation_per_start: false,
         }
     }
 }
@@ -154,6 +164,12 @@ impl OptimConfig {
         if self.imitation_search && self.self_imitation == 0.0 {
             return Err(
                 "optim.imitation_search = true needs optim.self_imitation > 0 (it improves that term's targets)".into(),
+            );
+        }
+        if self.imitation_per_start && self.self_imitation == 0.0 {
+            return Err(
+                "optim.imitation_per_start = true needs optim.self_imitation > 0 (it chooses that term's targets)"
+                    .into(),
             );
         }
         if self.lr_milestones.windows(2).any(|w| w[0] >= w[1]) {
@@ -305,7 +321,8 @@ impl Learner {
     /// loss = -mean(w * advantage * log pi)
     ///        - self_imitation * mean over instances of log pi(x8 best tour)
     ///        (the best of greedy and, with `imitation_samples`, sampling;
-    ///        with `imitation_search`, improved by local search).
+    ///        with `imitation_search`, improved by local search; with
+    ///        `imitation_per_start`, the mean over every start's best tour).
     /// Returns (loss, w).
     pub fn loss(&self, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
         let enc = encode_as_given(&self.model, &traj.instances);
@@ -336,6 +353,9 @@ impl Learner {
             return (loss, weight);
         }
         let mut best = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
+        if !self.config.imitation_per_start {
+            best = best.shortest_per_instance();
+        }
         if self.config.imitation_search {
             best = best.improved_by_local_search();
         }
@@ -543,39 +563,77 @@ impl<'a> Trajectories<'a> {
         }
     }
 
-    /// The self-imitation targets ([`OptimConfig::imitation_samples`]): each
-    /// instance's shortest tour over multi-start greedy and, unless `samples`
-    /// is 0, that many sampled tours, in each of the eight views; what
-    /// [`Trajectories::best_x8`] gives for each decoding, with the views
-    /// encoded once for both.
+    /// The self-imitation targets, one row per pickup start (row s - 1 of an
+    /// instance begins at pickup s, as POMO's rollouts do): the shortest tour
+    /// that begins there among multi-start greedy and, unless `samples` is 0
+    /// ([`OptimConfig::imitation_samples`]), that many sampled tours, in each
+    /// of the eight views, encoded once for both. Sampling draws from a fixed
+    /// seed, so a step's targets do not depend on what ran before it.
     pub fn imitation_targets(policy: &Policy, instances: &[&'a Instance], samples: usize) -> Self {
         use crate::rollout::{Decode, decode, encode_for_decoding};
         let (copies, syms) = eight_views(instances);
         let parts = encode_for_decoding(policy, &copies, &syms);
-        let best = |how| {
-            let batch = decode(policy, &parts, &copies, how, &mut crate::rng::Pcg64::seed(0));
-            Self::best_of_views(instances, &batch)
+        let decoded = |how| decode(policy, &parts, &copies, how, &mut crate::rng::Pcg64::seed(0));
+        let greedy = decoded(Decode::Greedy);
+        let sampled = (samples > 0).then(|| decoded(Decode::Sample(samples)));
+        let n = instances.first().map_or(0, |i| i.n_pairs());
+        let mut targets = Trajectories {
+            instances: instances.to_vec(),
+            per_instance: n,
+            actions: Vec::with_capacity(instances.len() * n),
+            behaviour_log_prob: Vec::with_capacity(instances.len() * n),
+            costs: Vec::with_capacity(instances.len() * n),
         };
-        let greedy = best(Decode::Greedy);
-        if samples == 0 {
-            return greedy;
+        let views = |b: &'_ crate::rollout::RolloutBatch, i: usize| {
+            let g = 8 * b.per_instance;
+            b.rollouts[i * g..(i + 1) * g].to_vec()
+        };
+        for i in 0..instances.len() {
+            // Greedy first: a sampled tour replaces it only when shorter.
+            let mut pool = views(&greedy, i);
+            if let Some(s) = &sampled {
+                pool.extend(views(s, i));
+            }
+            for start in 1..=n {
+                let best = pool
+                    .iter()
+                    .filter(|r| r.actions[0] == start)
+                    .min_by(|a, b| a.cost.total_cmp(&b.cost))
+                    .expect("multi-start greedy decodes every start");
+                targets.actions.push(best.actions.clone());
+                targets.behaviour_log_prob.push(best.log_prob);
+                targets.costs.push(best.cost);
+            }
         }
-        greedy.shortest_with(best(Decode::Sample(samples)))
+        targets
+    }
+
+    /// Each instance's shortest row (the first of equals): the one target per
+    /// instance that self-imitation teaches without
+    /// [`OptimConfig::imitation_per_start`].
+    pub fn shortest_per_instance(self) -> Self {
+        let p = self.per_instance.max(1);
+        let rows: Vec<usize> = self
+            .costs
+            .chunks(p)
+            .enumerate()
+            .map(|(i, c)| i * p + (0..c.len()).fold(0, |b, k| if c[k] < c[b] { k } else { b }))
+            .collect();
+        Trajectories {
+            instances: self.instances,
+            per_instance: 1,
+            actions: rows.iter().map(|&k| self.actions[k].clone()).collect(),
+            behaviour_log_prob: rows.iter().map(|&k| self.behaviour_log_prob[k]).collect(),
+            costs: rows.iter().map(|&k| self.costs[k]).collect(),
+        }
     }
 
     /// Each instance's shortest tour decoded `how` in the eight symmetries of
-    /// the unit square by `policy`: one per instance. Sampling draws from a
-    /// fixed seed, so a step's targets do not depend on what ran before it
-    /// (a resumed run computes the same ones).
+    /// the unit square by `policy`: one per instance, from a fixed seed. The
+    /// tests' independent oracle for [`Trajectories::imitation_targets`].
     pub fn best_x8(policy: &Policy, instances: &[&'a Instance], how: crate::rollout::Decode) -> Self {
         let (copies, syms) = eight_views(instances);
         let batch = crate::rollout::rollout(policy, &copies, &syms, how, &mut crate::rng::Pcg64::seed(0));
-        Self::best_of_views(instances, &batch)
-    }
-
-    /// Per instance, the shortest rollout of `batch`, which decoded the
-    /// instances' [`eight_views`].
-    fn best_of_views(instances: &[&'a Instance], batch: &crate::rollout::RolloutBatch) -> Self {
         let best: Vec<&crate::rollout::Rollout> = batch.best(8 * batch.per_instance).collect();
         Trajectories {
             instances: instances.to_vec(),
@@ -589,23 +647,26 @@ impl<'a> Trajectories<'a> {
     /// Every tour improved by the heuristic solver's local search (never
     /// longer). The behaviour log-probabilities of the tours it changed become
     /// NaN: the policy did not decode those, so no importance weight may use them.
+    /// With one row per start ([`Trajectories::imitation_targets`]' layout,
+    /// `per_instance` = n), each row keeps its start: a search that moved the
+    /// first pickup competes for that pickup's row instead.
     pub fn improved_by_local_search(mut self) -> Self {
-        for k in 0..self.actions.len() {
-            let inst = self.instances[k / self.per_instance];
-            let better = crate::solver::local_search(inst, &self.actions[k]);
-            let cost = crate::tour_cost(inst, &better);
-            self.keep_if_shorter(k, better, cost, f64::NAN);
-        }
-        self
-    }
-
-    /// Per instance, the shorter tour of `self` and `other` (one tour per
-    /// instance each, of the same instances).
-    fn shortest_with(mut self, other: Self) -> Self {
-        assert_eq!((self.per_instance, other.per_instance), (1, 1));
-        let rows = other.actions.into_iter().zip(other.costs).zip(other.behaviour_log_prob);
-        for (i, ((tour, cost), log_prob)) in rows.enumerate() {
-            self.keep_if_shorter(i, tour, cost, log_prob);
+        use rayon::prelude::*;
+        let p = self.per_instance;
+        let n = self.instances.first().map_or(0, |i| i.n_pairs());
+        assert!(p == 1 || p == n, "one tour per instance or one per start, not {p}");
+        let searched: Vec<(usize, Vec<usize>, f64)> = (0..self.actions.len())
+            .into_par_iter()
+            .map(|k| {
+                let inst = self.instances[k / p];
+                let better = crate::solver::local_search(inst, &self.actions[k]);
+                let row = if p == 1 { k } else { k / p * p + better[0] - 1 };
+                let cost = crate::tour_cost(inst, &better);
+                (row, better, cost)
+            })
+            .collect();
+        for (row, tour, cost) in searched {
+            self.keep_if_shorter(row, tour, cost, f64::NAN);
         }
         self
     }

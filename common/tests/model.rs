@@ -6,12 +6,12 @@ mod support;
 
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
-use burn::tensor::{Device, Tensor};
-use common::model::{Backend, Mixture, PolicyConfig, PomoStart, Variant};
+use burn::tensor::Tensor;
+use common::model::{Mixture, PolicyConfig, PomoStart, Variant};
 use common::rng::Pcg64;
 use common::rollout::{Decode, rollout};
 use common::train::{Learner, OptimConfig, Trajectories, load_policy};
-use common::{Distribution, Generator, Instance, ProblemClass, check_tour, tour_cost};
+use common::{Distribution, Instance, ProblemClass, check_tour, tour_cost};
 
 const VARIANTS: [Variant; 5] = [
     Variant::Caadrl,
@@ -21,27 +21,7 @@ const VARIANTS: [Variant; 5] = [
     Variant::Heter,
 ];
 
-fn device() -> Device {
-    Backend::Flex.device().unwrap()
-}
-
-/// A small network: the structure of the default, fewer channels.
-fn small(variant: Variant, mixture: Mixture, start: PomoStart) -> PolicyConfig {
-    PolicyConfig {
-        d_model: 16,
-        n_layers: 2,
-        n_heads: 4,
-        d_ff: 32,
-        variant,
-        mixture,
-        pomo_start: start,
-        ..PolicyConfig::default()
-    }
-}
-
-fn instances(n: usize, dist: Distribution, seed: u64, count: usize) -> Vec<Instance> {
-    Generator::new(ProblemClass::new(n, dist), seed).take(count).collect()
-}
+use support::{device, instances, small};
 
 #[test]
 fn every_tour_is_feasible_for_random_weights_and_sizes_1_to_40() {
@@ -770,132 +750,4 @@ fn the_leader_weight_scales_only_each_instances_best_advantage() {
     assert!(!close(l_leader, l_plain), "the weight changed nothing");
     // The chunked gradients see the same loss.
     assert!(close(leader.gradients(&traj).loss, l_leader));
-}
-
-#[test]
-fn self_imitation_adds_the_log_likelihood_of_the_best_x8_greedy_tour() {
-    let insts = instances(6, Distribution::Uniform, 29, 3);
-    let refs: Vec<&Instance> = insts.iter().collect();
-    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let optim = |self_imitation| OptimConfig {
-        self_imitation,
-        ..OptimConfig::default()
-    };
-    let (plain, imitating) = (
-        Learner::new(&cfg, optim(0.0), 4, &device()),
-        Learner::new(&cfg, optim(0.5), 4, &device()),
-    );
-    let policy = plain.inference_model();
-    // The targets: per instance, the shortest of the eight views' greedy tours.
-    let best = Trajectories::imitation_targets(&policy, &refs, 0);
-    for (i, inst) in refs.iter().enumerate() {
-        let view = |s: usize| {
-            let b = rollout(&policy, &[*inst], &[s], Decode::Greedy, &mut Pcg64::seed(0));
-            b.best(b.per_instance).next().unwrap().cost
-        };
-        let shortest = (0..8).map(view).fold(f64::INFINITY, f64::min);
-        assert!(
-            (best.costs[i] - shortest).abs() < 1e-9,
-            "{} vs {shortest}",
-            best.costs[i]
-        );
-        assert!((tour_cost(inst, &best.actions[i]) - shortest).abs() < 1e-9);
-    }
-    let batch = rollout(&policy, &refs, &[0; 3], Decode::Sample(6), &mut Pcg64::seed(8));
-    let traj = Trajectories::from_rollouts(refs.clone(), &batch);
-    let value = |l: &Learner| l.loss(&traj).0.into_data().try_into_vec::<f32>().unwrap()[0] as f64;
-    let nll = -plain
-        .trajectory_log_probs(&best)
-        .mean()
-        .into_data()
-        .try_into_vec::<f32>()
-        .unwrap()[0] as f64;
-    assert!(nll > 0.0, "an untrained policy is unsure of any tour");
-    let expected = value(&plain) + 0.5 * nll;
-    let got = value(&imitating);
-    assert!(
-        (got - expected).abs() < 1e-5 * expected.abs().max(1.0),
-        "{got} vs {expected}"
-    );
-    assert!((imitating.gradients(&traj).loss - got).abs() < 1e-5 * got.abs().max(1.0));
-}
-
-#[test]
-fn imitation_samples_add_the_eight_views_sampled_tours_to_the_targets() {
-    let insts = instances(6, Distribution::Uniform, 31, 4);
-    let refs: Vec<&Instance> = insts.iter().collect();
-    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let policy = Learner::new(&cfg, OptimConfig::default(), 4, &device()).inference_model();
-    let greedy = Trajectories::imitation_targets(&policy, &refs, 0);
-    let sampled = Trajectories::best_x8(&policy, &refs, Decode::Sample(16));
-    let both = Trajectories::imitation_targets(&policy, &refs, 16);
-    let mut improved = 0;
-    for (i, inst) in refs.iter().enumerate() {
-        let shortest = greedy.costs[i].min(sampled.costs[i]);
-        assert!(
-            (both.costs[i] - shortest).abs() < 1e-9,
-            "{} vs {shortest}",
-            both.costs[i]
-        );
-        assert!((tour_cost(inst, &both.actions[i]) - both.costs[i]).abs() < 1e-9);
-        check_tour(inst, &both.actions[i]).unwrap();
-        improved += usize::from(both.costs[i] < greedy.costs[i] - 1e-9);
-    }
-    // Else the test could not tell sampled targets from greedy ones.
-    assert!(improved > 0, "16 samples per view beat greedy on none of the instances");
-}
-
-#[test]
-fn imitation_search_teaches_the_targets_improved_by_local_search() {
-    let insts = instances(6, Distribution::Uniform, 37, 4);
-    let refs: Vec<&Instance> = insts.iter().collect();
-    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let optim = |imitation_search| OptimConfig {
-        self_imitation: 0.5,
-        imitation_search,
-        ..OptimConfig::default()
-    };
-    let (plain, searching) = (
-        Learner::new(&cfg, optim(false), 4, &device()),
-        Learner::new(&cfg, optim(true), 4, &device()),
-    );
-    let policy = plain.inference_model();
-    let targets = Trajectories::imitation_targets(&policy, &refs, 0);
-    let improved = targets.clone().improved_by_local_search();
-    let mut shorter = 0;
-    for (i, inst) in refs.iter().enumerate() {
-        check_tour(inst, &improved.actions[i]).unwrap();
-        let searched = common::solver::local_search(inst, &targets.actions[i]);
-        assert_eq!(
-            improved.actions[i], searched,
-            "instance {i}: not the local search's tour"
-        );
-        assert!((tour_cost(inst, &improved.actions[i]) - improved.costs[i]).abs() < 1e-9);
-        assert!(improved.costs[i] <= targets.costs[i] + 1e-12);
-        shorter += usize::from(improved.costs[i] < targets.costs[i] - 1e-9);
-    }
-    // Else the test could not tell searched targets from the policy's own.
-    assert!(shorter > 0, "local search improved none of an untrained policy's tours");
-    let batch = rollout(&policy, &refs, &[0; 4], Decode::Sample(6), &mut Pcg64::seed(8));
-    let traj = Trajectories::from_rollouts(refs.clone(), &batch);
-    let value = |l: &Learner| l.loss(&traj).0.into_data().try_into_vec::<f32>().unwrap()[0] as f64;
-    let nll = |t: &Trajectories| {
-        -plain
-            .trajectory_log_probs(t)
-            .mean()
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap()[0] as f64
-    };
-    // Both losses share POMO's term; they differ by W x the change in NLL.
-    let expected = value(&plain) + 0.5 * (nll(&improved) - nll(&targets));
-    let got = value(&searching);
-    assert!(
-        (got - expected).abs() < 1e-5 * expected.abs().max(1.0),
-        "{got} vs {expected}"
-    );
-    assert!(
-        (got - value(&plain)).abs() > 1e-6,
-        "the search changed nothing in the loss"
-    );
 }

@@ -1,6 +1,8 @@
 //! Helpers shared by the integration tests.
 #![allow(dead_code)]
 
+use common::model::{Mixture, PolicyConfig, PomoStart, Variant};
+use common::{Distribution, Generator, Instance, ProblemClass};
 use std::path::PathBuf;
 
 /// The shared data folder: `$CAADRL_DATA_DIR`, else `shared/data` beside the
@@ -46,4 +48,26 @@ pub fn shared_set(class: &str) -> (Vec<common::Instance>, Vec<common::data::Refe
         "{class}: instances and references differ in count"
     );
     (insts, refs)
+}
+
+pub fn device() -> burn::tensor::Device {
+    common::model::Backend::Flex.device().unwrap()
+}
+
+/// A small network: the structure of the default, fewer channels.
+pub fn small(variant: Variant, mixture: Mixture, start: PomoStart) -> PolicyConfig {
+    PolicyConfig {
+        d_model: 16,
+        n_layers: 2,
+        n_heads: 4,
+        d_ff: 32,
+        variant,
+        mixture,
+        pomo_start: start,
+        ..PolicyConfig::default()
+    }
+}
+
+pub fn instances(n: usize, dist: Distribution, seed: u64, count: usize) -> Vec<Instance> {
+    Generator::new(ProblemClass::new(n, dist), seed).take(count).collect()
 }

@@ -473,6 +473,12 @@ mod tests {
             e.contains("optim.imitation_search = true needs optim.self_imitation > 0"),
             "{e}"
         );
+        std::fs::write(&path, "[optim]\nimitation_per_start = true\n").unwrap();
+        let e = format!("{:#}", args.resolve().unwrap_err());
+        assert!(
+            e.contains("optim.imitation_per_start = true needs optim.self_imitation > 0"),
+            "{e}"
+        );
         std::fs::write(&path, "[optim]\nimitation_search = 1\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("imitation_search"), "{e}");
