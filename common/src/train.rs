@@ -37,10 +37,11 @@ pub struct OptimConfig {
     pub grad_clip_norm: Option<f32>,
     /// Weight trajectories from older weights by min(1, pi/mu) (detached).
     pub importance_weight: bool,
-    /// The teacher-forced pass runs on chunks of instances whose
-    /// queries x nodes (P x T x N per instance) stay under this many elements,
-    /// gradients accumulated: it bounds the learner's memory (about 320 bytes
-    /// per element were measured with the default model). Chunks also hold
+    /// The teacher-forced pass runs on chunks of instances whose queries x
+    /// nodes (P x T x N per instance, P counting self-imitation's targets)
+    /// stay under this many elements, gradients accumulated: it bounds the
+    /// learner's memory (about 320 bytes per element were measured with the
+    /// default model). Chunks also hold
     /// at most 32 instances (larger ones were slower), and one runs on each of
     /// rayon's threads at a time, so up to that many are in memory.
     pub chunk_elements: usize,
@@ -388,7 +389,13 @@ impl Learner {
         n_pairs: usize,
         chunk_loss: impl Fn(&Policy, std::ops::Range<usize>) -> ((Tensor<1>, Tensor<2>), T) + Sync,
     ) -> (BatchGradients, Vec<T>) {
-        let per_instance = p * (2 * n_pairs) * (2 * n_pairs + 1);
+        // Self-imitation's targets go through the teacher-forced pass beside the rollouts.
+        let targets = match (self.config.self_imitation > 0.0, self.config.imitation_per_start) {
+            (false, _) => 0,
+            (true, false) => 1,
+            (true, true) => n_pairs,
+        };
+        let per_instance = (p + targets) * (2 * n_pairs) * (2 * n_pairs + 1);
         let threads = rayon::current_num_threads().max(1);
         let g = self.config.symmetries.max(1);
         let chunks = chunk_ranges(b, per_instance, self.config.chunk_elements, threads, g);
