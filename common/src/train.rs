@@ -90,15 +90,16 @@ pub struct OptimConfig {
     /// in AlphaZero's policy iteration); the search costs about 1 ms per
     /// instance at pdp20, against the eight views' decoding.
     pub imitation_search: bool,
-    /// With [`OptimConfig::self_imitation`] on, teach one target per pickup
-    /// start instead of one per instance: for each start, the shortest tour
-    /// that begins there (over the same decoded tours, each improved by the
-    /// search with [`OptimConfig::imitation_search`]). Multi-start greedy is
-    /// the best of every start's argmax path, and one target per instance
-    /// teaches only the path of one start (pdp20-uniform at step 19632:
-    /// greedy 6.10 % where sample:1280 reaches 1.42 %). Costs n times the
-    /// targets' teacher-forced pass and search (their decoding is shared).
-    pub imitation_per_start: bool,
+    /// Weight of a second self-imitation term (0: off): -mean log pi over
+    /// one target per pickup start, for each start the shortest of the same
+    /// decoded tours that begins there (each improved by the search with
+    /// [`OptimConfig::imitation_search`]). Multi-start greedy is the best of
+    /// every start's argmax path, and [`OptimConfig::self_imitation`]'s one
+    /// target per instance teaches only the path of one start
+    /// (pdp20-uniform at step 19632: greedy 6.10 % where sample:1280 reaches
+    /// 1.42 %). Either weight, or both, may be on; the targets' decoding is
+    /// shared, this term costs n times their teacher-forced pass and search.
+    pub imitation_starts: f64,
 }
 
 impl Default for OptimConfig {
@@ -115,7 +116,7 @@ impl Default for OptimConfig {
             self_imitation: 0.0,
             imitation_samples: 0,
             imitation_search: false,
-            imitation_per_start: false,
+            imitation_starts: 0.0,
         }
     }
 }
@@ -156,20 +157,24 @@ impl OptimConfig {
                 self.self_imitation
             ));
         }
-        if self.imitation_samples > 0 && self.self_imitation == 0.0 {
+        if !(self.imitation_starts >= 0.0 && self.imitation_starts.is_finite()) {
             return Err(format!(
-                "optim.imitation_samples = {} needs optim.self_imitation > 0 (it chooses that term's targets)",
+                "optim.imitation_starts must be a number >= 0 (0: off), not {}",
+                self.imitation_starts
+            ));
+        }
+        let imitating = self.self_imitation > 0.0 || self.imitation_starts > 0.0;
+        if self.imitation_samples > 0 && !imitating {
+            return Err(format!(
+                "optim.imitation_samples = {} needs optim.self_imitation or optim.imitation_starts > 0 \
+                 (it chooses their targets)",
                 self.imitation_samples
             ));
         }
-        if self.imitation_search && self.self_imitation == 0.0 {
+        if self.imitation_search && !imitating {
             return Err(
-                "optim.imitation_search = true needs optim.self_imitation > 0 (it improves that term's targets)".into(),
-            );
-        }
-        if self.imitation_per_start && self.self_imitation == 0.0 {
-            return Err(
-                "optim.imitation_per_start = true needs optim.self_imitation > 0 (it chooses that term's targets)"
+                "optim.imitation_search = true needs optim.self_imitation or optim.imitation_starts > 0 \
+                 (it improves their targets)"
                     .into(),
             );
         }
@@ -322,8 +327,9 @@ impl Learner {
     /// loss = -mean(w * advantage * log pi)
     ///        - self_imitation * mean over instances of log pi(x8 best tour)
     ///        (the best of greedy and, with `imitation_samples`, sampling;
-    ///        with `imitation_search`, improved by local search; with
-    ///        `imitation_per_start`, the mean over every start's best tour).
+    ///        with `imitation_search`, improved by local search)
+    ///        - imitation_starts * mean over instances and pickup starts of
+    ///        log pi(the start's best tour), chosen and searched likewise.
     /// Returns (loss, w).
     pub fn loss(&self, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
         let enc = encode_as_given(&self.model, &traj.instances);
@@ -350,18 +356,29 @@ impl Learner {
             tensor(vec![1.0; b * p])
         };
         let loss = (weight.clone() * advantage * log_pi).mean().neg();
-        if self.config.self_imitation == 0.0 {
+        let (w_best, w_starts) = (self.config.self_imitation, self.config.imitation_starts);
+        if w_best == 0.0 && w_starts == 0.0 {
             return (loss, weight);
         }
-        let mut best = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
-        if !self.config.imitation_per_start {
-            best = best.shortest_per_instance();
+        let per_start = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
+        let search = self.config.imitation_search;
+        let nll = |t: &Trajectories| self.log_probs_of(model, enc, t).mean().neg();
+        let mut loss = loss;
+        if w_best > 0.0 {
+            let mut best = per_start.clone().shortest_per_instance();
+            if search {
+                best = best.improved_by_local_search();
+            }
+            loss = loss + nll(&best).mul_scalar(w_best);
         }
-        if self.config.imitation_search {
-            best = best.improved_by_local_search();
+        if w_starts > 0.0 {
+            let mut starts = per_start;
+            if search {
+                starts = starts.improved_by_local_search();
+            }
+            loss = loss + nll(&starts).mul_scalar(w_starts);
         }
-        let imitation = self.log_probs_of(model, enc, &best).mean().neg();
-        (loss + imitation.mul_scalar(self.config.self_imitation), weight)
+        (loss, weight)
     }
 
     /// The gradients of [`Learner::loss`] over the batch, computed in chunks
@@ -390,11 +407,8 @@ impl Learner {
         chunk_loss: impl Fn(&Policy, std::ops::Range<usize>) -> ((Tensor<1>, Tensor<2>), T) + Sync,
     ) -> (BatchGradients, Vec<T>) {
         // Self-imitation's targets go through the teacher-forced pass beside the rollouts.
-        let targets = match (self.config.self_imitation > 0.0, self.config.imitation_per_start) {
-            (false, _) => 0,
-            (true, false) => 1,
-            (true, true) => n_pairs,
-        };
+        let targets = usize::from(self.config.self_imitation > 0.0)
+            + if self.config.imitation_starts > 0.0 { n_pairs } else { 0 };
         let per_instance = (p + targets) * (2 * n_pairs) * (2 * n_pairs + 1);
         let threads = rayon::current_num_threads().max(1);
         let g = self.config.symmetries.max(1);
@@ -616,8 +630,7 @@ impl<'a> Trajectories<'a> {
     }
 
     /// Each instance's shortest row (the first of equals): the one target per
-    /// instance that self-imitation teaches without
-    /// [`OptimConfig::imitation_per_start`].
+    /// instance that [`OptimConfig::self_imitation`] teaches.
     pub fn shortest_per_instance(self) -> Self {
         let p = self.per_instance.max(1);
         let rows: Vec<usize> = self

@@ -139,21 +139,22 @@ fn imitation_search_teaches_the_targets_improved_by_local_search() {
 }
 
 #[test]
-fn imitation_per_start_teaches_every_starts_shortest_tour() {
+fn imitation_starts_teaches_every_starts_shortest_tour() {
     let n = 6;
     let insts = instances(n, Distribution::Uniform, 41, 3);
     let refs: Vec<&Instance> = insts.iter().collect();
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let optim = |self_imitation, imitation_per_start| OptimConfig {
+    let optim = |self_imitation, imitation_starts| OptimConfig {
         self_imitation,
         imitation_search: true,
-        imitation_per_start,
+        imitation_starts,
         ..OptimConfig::default()
     };
     let plain = Learner::new(&cfg, OptimConfig::default(), 4, &device());
-    let (one, every) = (
-        Learner::new(&cfg, optim(0.5, false), 4, &device()),
-        Learner::new(&cfg, optim(0.5, true), 4, &device()),
+    let (one, every, both) = (
+        Learner::new(&cfg, optim(0.5, 0.0), 4, &device()),
+        Learner::new(&cfg, optim(0.0, 0.25), 4, &device()),
+        Learner::new(&cfg, optim(0.5, 0.25), 4, &device()),
     );
     let policy = plain.inference_model();
     let targets = Trajectories::imitation_targets(&policy, &refs, 0);
@@ -195,16 +196,16 @@ fn imitation_per_start_teaches_every_starts_shortest_tour() {
     let close = |a: f64, b: f64| (a - b).abs() < 1e-5 * b.abs().max(1.0);
     // One target per instance: the shortest start's row, searched.
     let best = targets.shortest_per_instance().improved_by_local_search();
-    let (got_one, got_every) = (loss(&one, &traj), loss(&every, &traj));
-    assert!(close(got_one, pomo + 0.5 * nll(&plain, &best)), "{got_one}");
+    let (nll_best, nll_starts) = (nll(&plain, &best), nll(&plain, &searched));
+    let (got_one, got_every, got_both) = (loss(&one, &traj), loss(&every, &traj), loss(&both, &traj));
+    assert!(close(got_one, pomo + 0.5 * nll_best), "{got_one}");
     // One per start: the mean over all n rows.
-    let expected = pomo + 0.5 * nll(&plain, &searched);
+    let expected = pomo + 0.25 * nll_starts;
     assert!(close(got_every, expected), "{got_every} vs {expected}");
-    assert!(
-        !close(got_every, got_one),
-        "per-start targets changed nothing in the loss"
-    );
-    assert!(close(every.gradients(&traj).loss, got_every));
+    assert!(!close(nll_starts, nll_best), "per-start targets are the best ones");
+    let expected = pomo + 0.5 * nll_best + 0.25 * nll_starts;
+    assert!(close(got_both, expected), "{got_both} vs {expected}");
+    assert!(close(both.gradients(&traj).loss, got_both));
 }
 
 #[test]

@@ -464,21 +464,18 @@ mod tests {
         std::fs::write(&path, "[optim]\nimitation_samples = 16\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(
-            e.contains("optim.imitation_samples = 16 needs optim.self_imitation > 0"),
+            e.contains("optim.imitation_samples = 16 needs optim.self_imitation or optim.imitation_starts > 0"),
             "{e}"
         );
         std::fs::write(&path, "[optim]\nimitation_search = true\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(
-            e.contains("optim.imitation_search = true needs optim.self_imitation > 0"),
+            e.contains("optim.imitation_search = true needs optim.self_imitation or optim.imitation_starts > 0"),
             "{e}"
         );
-        std::fs::write(&path, "[optim]\nimitation_per_start = true\n").unwrap();
+        std::fs::write(&path, "[optim]\nimitation_starts = -0.5\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
-        assert!(
-            e.contains("optim.imitation_per_start = true needs optim.self_imitation > 0"),
-            "{e}"
-        );
+        assert!(e.contains("optim.imitation_starts must be a number >= 0"), "{e}");
         std::fs::write(&path, "[optim]\nimitation_search = 1\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("imitation_search"), "{e}");

@@ -62,12 +62,12 @@ pub struct LocalTrain {
     /// checkpoint's unless given].
     #[arg(long, value_name = "BOOL", num_args = 0..=1, default_missing_value = "true")]
     pub imitation_search: Option<bool>,
-    /// Teach a self-imitation target for every pickup start, each start's
-    /// shortest tour, not one per instance (see the README's
-    /// `optim.imitation_per_start`) [default: off; with --resume, the
-    /// checkpoint's unless given].
-    #[arg(long, value_name = "BOOL", num_args = 0..=1, default_missing_value = "true")]
-    pub imitation_per_start: Option<bool>,
+    /// Weight of a second self-imitation term that learns every pickup
+    /// start's shortest tour, not only each instance's best (see the
+    /// README's `optim.imitation_starts`) [default: 0, off; with --resume,
+    /// the checkpoint's unless given].
+    #[arg(long, value_name = "W")]
+    pub imitation_starts: Option<f64>,
     /// Policy configuration as JSON (fields of PolicyConfig; missing ones take the paper's defaults).
     #[arg(long, value_name = "JSON")]
     pub model: Option<String>,
@@ -106,7 +106,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         self_imitation: t.self_imitation.unwrap_or(0.0),
         imitation_samples: t.imitation_samples.unwrap_or(0),
         imitation_search: t.imitation_search.unwrap_or(false),
-        imitation_per_start: t.imitation_per_start.unwrap_or(false),
+        imitation_starts: t.imitation_starts.unwrap_or(0.0),
         ..OptimConfig::default()
     };
     // Errors name the flags, not the fields they set.
@@ -120,7 +120,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
                     .replace("optim.self_imitation", "--self-imitation")
                     .replace("optim.imitation_samples", "--imitation-samples")
                     .replace("optim.imitation_search = true", "--imitation-search")
-                    .replace("optim.imitation_per_start = true", "--imitation-per-start")
+                    .replace("optim.imitation_starts", "--imitation-starts")
             )
         })
     };
@@ -157,8 +157,8 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         if t.imitation_search.is_some() {
             l.config.imitation_search = optim.imitation_search;
         }
-        if t.imitation_per_start.is_some() {
-            l.config.imitation_per_start = optim.imitation_per_start;
+        if t.imitation_starts.is_some() {
+            l.config.imitation_starts = optim.imitation_starts;
         }
         check(&l.config)?;
         l

@@ -139,7 +139,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     learner.config.self_imitation = cfg.optim.self_imitation;
     learner.config.imitation_samples = cfg.optim.imitation_samples;
     learner.config.imitation_search = cfg.optim.imitation_search;
-    learner.config.imitation_per_start = cfg.optim.imitation_per_start;
+    learner.config.imitation_starts = cfg.optim.imitation_starts;
     std::fs::write(log_dir.join("run.toml"), toml::to_string(cfg)?)?;
     let validation = match &cfg.validate {
         Some(v) => Some(Validation::read(v)?),
