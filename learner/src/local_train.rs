@@ -93,22 +93,34 @@ pub struct LocalTrain {
     pub validate: Option<PathBuf>,
 }
 
+/// The optimiser settings the flags give, each one not given taken from
+/// `base` (the defaults, or with --resume the checkpoint's). A schedule
+/// (--lr-milestones with --lr-gamma) given now applies from here on.
+fn optim_from_flags(t: &LocalTrain, base: OptimConfig) -> OptimConfig {
+    let schedule = !t.lr_milestones.is_empty();
+    OptimConfig {
+        lr: t.lr.unwrap_or(base.lr),
+        lr_milestones: if schedule {
+            t.lr_milestones.clone()
+        } else {
+            base.lr_milestones.clone()
+        },
+        lr_gamma: if schedule { t.lr_gamma } else { base.lr_gamma },
+        symmetries: t.symmetries.unwrap_or(base.symmetries),
+        leader_weight: t.leader_weight.unwrap_or(base.leader_weight),
+        self_imitation: t.self_imitation.unwrap_or(base.self_imitation),
+        imitation_samples: t.imitation_samples.unwrap_or(base.imitation_samples),
+        imitation_search: t.imitation_search.unwrap_or(base.imitation_search),
+        imitation_starts: t.imitation_starts.unwrap_or(base.imitation_starts),
+        ..base
+    }
+}
+
 pub fn run(t: &LocalTrain) -> Result<()> {
     if t.batch_size == 0 {
         bail!("--batch-size must be at least 1");
     }
-    let optim = OptimConfig {
-        lr: t.lr.unwrap_or(OptimConfig::default().lr),
-        lr_milestones: t.lr_milestones.clone(),
-        lr_gamma: t.lr_gamma,
-        symmetries: t.symmetries.unwrap_or(1),
-        leader_weight: t.leader_weight.unwrap_or(1.0),
-        self_imitation: t.self_imitation.unwrap_or(0.0),
-        imitation_samples: t.imitation_samples.unwrap_or(0),
-        imitation_search: t.imitation_search.unwrap_or(false),
-        imitation_starts: t.imitation_starts.unwrap_or(0.0),
-        ..OptimConfig::default()
-    };
+    let optim = optim_from_flags(t, OptimConfig::default());
     // Errors name the flags, not the fields they set.
     let check = |o: &OptimConfig| {
         o.check().map_err(|e| {
@@ -133,33 +145,8 @@ pub fn run(t: &LocalTrain) -> Result<()> {
     let mut learner = if t.resume {
         let mut l = Learner::load(&t.out, &device).with_context(|| "--resume")?;
         eprintln!("resumed {} at step {}", t.out.display(), l.step);
-        // The checkpoint keeps its rate unless one is given; a schedule given
-        // now applies from here on.
-        if t.lr.is_some() {
-            l.config.lr = optim.lr;
-        }
-        if !t.lr_milestones.is_empty() {
-            l.config.lr_milestones = optim.lr_milestones.clone();
-            l.config.lr_gamma = optim.lr_gamma;
-        }
-        if t.symmetries.is_some() {
-            l.config.symmetries = optim.symmetries;
-        }
-        if t.leader_weight.is_some() {
-            l.config.leader_weight = optim.leader_weight;
-        }
-        if t.self_imitation.is_some() {
-            l.config.self_imitation = optim.self_imitation;
-        }
-        if t.imitation_samples.is_some() {
-            l.config.imitation_samples = optim.imitation_samples;
-        }
-        if t.imitation_search.is_some() {
-            l.config.imitation_search = optim.imitation_search;
-        }
-        if t.imitation_starts.is_some() {
-            l.config.imitation_starts = optim.imitation_starts;
-        }
+        // The checkpoint keeps each setting that no flag gives.
+        l.config = optim_from_flags(t, l.config.clone());
         check(&l.config)?;
         l
     } else if let Some(from) = &t.init_from {

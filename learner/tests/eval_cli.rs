@@ -284,6 +284,8 @@ fn train_then_eval_with_the_model_solver() {
     let state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(warm.join("state.json")).unwrap()).unwrap();
     assert_eq!(state["optim"]["leader_weight"].as_f64(), Some(2.5), "{state}");
+    // A setting no flag gives keeps the checkpoint's (--symmetries 8 above).
+    assert_eq!(state["optim"]["symmetries"].as_u64(), Some(8), "{state}");
     let data = data_dir().join("pdp10-cluster-v.jsonl");
     let insts = common::data::read_instances(&data).unwrap().items;
     for decode in [
