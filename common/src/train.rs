@@ -41,9 +41,9 @@ pub struct OptimConfig {
     /// nodes (P x T x N per instance, P counting self-imitation's targets)
     /// stay under this many elements, gradients accumulated: it bounds the
     /// learner's memory (about 320 bytes per element were measured with the
-    /// default model). Chunks also hold
-    /// at most 32 instances (larger ones were slower), and one runs on each of
-    /// rayon's threads at a time, so up to that many are in memory.
+    /// default model). Chunks also hold at most 32 instances (larger ones
+    /// were slower), and one runs on each of rayon's threads at a time, so up
+    /// to that many are in memory.
     pub chunk_elements: usize,
     /// Train each instance in this many of the unit square's eight symmetries
     /// (1: as drawn), all their rollouts sharing one baseline: Sym-NCO's
@@ -605,16 +605,16 @@ impl<'a> Trajectories<'a> {
             behaviour_log_prob: Vec::with_capacity(instances.len() * n),
             costs: Vec::with_capacity(instances.len() * n),
         };
-        let views = |b: &'_ crate::rollout::RolloutBatch, i: usize| {
+        /// Instance `i`'s rollouts in all eight views.
+        fn views(b: &crate::rollout::RolloutBatch, i: usize) -> std::slice::Iter<'_, crate::rollout::Rollout> {
             let g = 8 * b.per_instance;
-            b.rollouts[i * g..(i + 1) * g].to_vec()
-        };
+            b.rollouts[i * g..(i + 1) * g].iter()
+        }
         for i in 0..instances.len() {
             // Greedy first: a sampled tour replaces it only when shorter.
-            let mut pool = views(&greedy, i);
-            if let Some(s) = &sampled {
-                pool.extend(views(s, i));
-            }
+            let pool: Vec<&crate::rollout::Rollout> = views(&greedy, i)
+                .chain(sampled.iter().flat_map(|s| views(s, i)))
+                .collect();
             for start in 1..=n {
                 let best = pool
                     .iter()
