@@ -88,6 +88,7 @@ fn main() {
             session: 1,
             nonce: 0,
             symmetries: 1,
+            instances_per_step: 64,
         };
         let (hub, inbox) = Hub::new(config, w.clone(), 0, 4);
         let stop = Arc::new(AtomicBool::new(false));

@@ -10,7 +10,7 @@ use crate::wire::model_from_wire;
 use proto::v1;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
 
 /// What a worker needs for its next batch.
@@ -29,8 +29,34 @@ struct State {
     weights: Option<(u64, u64, Arc<Policy>)>,
     /// (session, version): trajectories of versions <= version are not wanted.
     closed: Option<(u64, u64)>,
+    /// Synchronous runs: what the workers started under the weights held.
+    started: Started,
     finished: bool,
 }
+
+/// Instances this actor's workers started under one version of the weights.
+/// A synchronous learner (max_staleness 0) trains on one step's worth of
+/// each version and drops the rest, so past that the workers wait for the
+/// next weights instead of rolling out a batch that is thrown away; without
+/// this the batch started between the last useful one and the learner's
+/// closed notice was, a third of all rollouts with one worker at pdp20.
+#[derive(Default)]
+struct Started {
+    /// (session, version) counted.
+    of: (u64, u64),
+    instances: u64,
+    /// Since when the step's worth has been started without the learner
+    /// closing the version (see [`PATIENCE`]).
+    full_since: Option<Instant>,
+}
+
+/// How long workers wait, having started a step's worth of instances,
+/// for the learner's closed notice or new weights before they start
+/// another batch anyway: a batch lost on the way (or refused) would
+/// otherwise leave a synchronous learner short for good. Too short costs
+/// only a batch that may be dropped; the notice usually comes within
+/// milliseconds of the last batch's arrival.
+pub const PATIENCE: Duration = Duration::from_secs(3);
 
 /// Shared by an actor's workers and its transport.
 pub struct Link {
@@ -43,6 +69,34 @@ pub struct Link {
 /// Batches waiting for the transport; small, so workers pause (rather than
 /// pile up memory) while the learner is away.
 const OUTGOING: usize = 1;
+
+impl Started {
+    /// Counts a batch about to start under `held`, or says to wait: the
+    /// run is synchronous and a step's worth of `held` is under way,
+    /// started less than `patience` ago.
+    fn claim(&mut self, c: &v1::RunConfig, held: (u64, u64), patience: Duration) -> bool {
+        let step = u64::from(c.instances_per_step);
+        if c.max_staleness > 0 || step == 0 {
+            return true;
+        }
+        if self.of != held {
+            *self = Started {
+                of: held,
+                ..Started::default()
+            };
+        }
+        if self.instances >= step {
+            let since = *self.full_since.get_or_insert_with(Instant::now);
+            if since.elapsed() < patience {
+                return false;
+            }
+            // Still open: the learner lacks instances after all. One more batch.
+            self.full_since = None;
+        }
+        self.instances += u64::from(c.instances_per_batch);
+        true
+    }
+}
 
 impl Link {
     /// A link and the receiver of outgoing batches, which the transport drains.
@@ -149,16 +203,25 @@ impl Link {
 
     /// Blocks until a config and weights are held that the learner still
     /// wants trajectories of, returning them; None once the run is finished
-    /// or `stop` is set.
+    /// or `stop` is set. The caller is taken to start one batch of the
+    /// config's `instances_per_batch` with them: in a synchronous run, once
+    /// the workers have started the learner's step worth of a version, the
+    /// next call waits for newer weights (or [`PATIENCE`]).
     pub fn wait_ready(&self, stop: &AtomicBool) -> Option<Snapshot> {
+        self.wait_ready_with(stop, PATIENCE)
+    }
+
+    fn wait_ready_with(&self, stop: &AtomicBool, patience: Duration) -> Option<Snapshot> {
         let mut s = self.state.lock().expect("link lock");
         loop {
             if s.finished || stop.load(Ordering::Relaxed) {
                 return None;
             }
-            let wanted = |session: u64, version: u64| s.closed.is_none_or(|(cs, cv)| cs != session || version > cv);
-            if let (Some((c, class, _)), Some((session, version, p))) = (&s.config, &s.weights)
+            let state = &mut *s;
+            let wanted = |session: u64, version: u64| state.closed.is_none_or(|(cs, cv)| cs != session || version > cv);
+            if let (Some((c, class, _)), Some((session, version, p))) = (&state.config, &state.weights)
                 && wanted(*session, *version)
+                && state.started.claim(c, (*session, *version), patience)
             {
                 return Some(Snapshot {
                     config: c.clone(),
@@ -227,12 +290,20 @@ mod tests {
 
     /// A link holding the config of session 1 and weights `version`.
     fn link_at(version: u64) -> (Arc<Link>, Vec<u8>) {
+        link_of(version, 0, 0)
+    }
+
+    /// As [`link_at`], for a learner of `max_staleness` training on
+    /// `instances_per_step` instances (4 per actor batch).
+    fn link_of(version: u64, max_staleness: u32, instances_per_step: u32) -> (Arc<Link>, Vec<u8>) {
         let (link, _rx) = Link::new(Backend::Flex);
         let config = v1::RunConfig {
             problem: "pdp10-cluster".into(),
             model: Some(model_to_wire(&tiny())),
             instances_per_batch: 4,
             session: 1,
+            max_staleness,
+            instances_per_step,
             ..Default::default()
         };
         link.set_config(config).unwrap();
@@ -278,6 +349,50 @@ mod tests {
         link.set_weights(&notice).unwrap();
         link.set_weights(&weights_message(4, bytes, 1, false)).unwrap();
         assert_eq!(ready_within(&link, Duration::from_millis(50)), Some(4));
+    }
+
+    #[test]
+    fn a_synchronous_actor_starts_one_step_per_version() {
+        // The learner trains on 10 instances: three batches of 4, the last split.
+        let (link, bytes) = link_of(7, 0, 10);
+        for _ in 0..3 {
+            assert_eq!(ready_within(&link, Duration::from_millis(20)), Some(7));
+        }
+        assert_eq!(
+            ready_within(&link, Duration::from_millis(300)),
+            None,
+            "a fourth batch of version 7 would only be dropped"
+        );
+        link.set_weights(&weights_message(8, bytes, 1, false)).unwrap();
+        assert_eq!(ready_within(&link, Duration::from_millis(20)), Some(8));
+    }
+
+    #[test]
+    fn a_synchronous_actor_goes_on_when_the_learner_stays_short() {
+        // As if a batch of version 7 was lost: no notice, no new weights.
+        let (link, _) = link_of(7, 0, 4);
+        let stop = AtomicBool::new(false);
+        let patience = Duration::from_millis(150);
+        assert!(link.wait_ready_with(&stop, patience).is_some());
+        let started = Instant::now();
+        assert_eq!(link.wait_ready_with(&stop, patience).map(|s| s.version), Some(7));
+        let waited = started.elapsed();
+        assert!(
+            waited >= patience,
+            "went on after {waited:?}, before the patience of {patience:?}"
+        );
+        // And it waits again before the batch after that one.
+        let started = Instant::now();
+        assert!(link.wait_ready_with(&stop, patience).is_some());
+        assert!(started.elapsed() >= patience);
+    }
+
+    #[test]
+    fn an_asynchronous_actor_is_not_held_to_one_step() {
+        let (link, _) = link_of(7, 1, 4);
+        for _ in 0..4 {
+            assert_eq!(ready_within(&link, Duration::from_millis(20)), Some(7));
+        }
     }
 
     #[test]

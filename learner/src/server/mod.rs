@@ -162,6 +162,7 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         session,
         nonce: 0,
         symmetries: cfg.optim.symmetries as u32,
+        instances_per_step: cfg.batch_size as u32,
     };
     let first = weights_message(learner.step, learner.weights()?, session, false);
     // One training batch's worth of actor batches may wait in the inbox:
