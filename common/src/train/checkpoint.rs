@@ -62,6 +62,23 @@ impl Learner {
         Ok(learner)
     }
 
+    /// Trains the steps to come under `config`, Adam's moments kept: how a
+    /// resumed run takes its configuration's settings (schedule, loss
+    /// terms, chunking, clipping) instead of the checkpoint's.
+    pub fn reconfigure(&mut self, config: OptimConfig) -> Result<(), CheckpointError> {
+        if config.grad_clip_norm != self.config.grad_clip_norm {
+            // burn builds the clipping into the optimiser: rebuild it around the same state.
+            let what = Path::new("<optimiser state>");
+            let bytes = self.optim.into_bytes().map_err(|e| format_err(what, e))?;
+            self.optim = adam(&config)
+                .init()
+                .from_bytes(bytes)
+                .map_err(|e| format_err(what, e))?;
+        }
+        self.config = config;
+        Ok(())
+    }
+
     /// Restores a learner written by [`Learner::save`], on `device`.
     pub fn load(dir: &Path, device: &Device) -> Result<Self, CheckpointError> {
         let state = read_state(dir)?;

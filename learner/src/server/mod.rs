@@ -129,17 +129,9 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     } else {
         Learner::new(&cfg.model, cfg.optim.clone(), cfg.seed, &device)
     };
-    // The schedule is the configuration's, also on resume (the checkpoint
-    // keeps the rest of the optimiser settings it was trained with).
-    learner.config.lr = cfg.optim.lr;
-    learner.config.lr_milestones = cfg.optim.lr_milestones.clone();
-    learner.config.lr_gamma = cfg.optim.lr_gamma;
-    learner.config.symmetries = cfg.optim.symmetries;
-    learner.config.leader_weight = cfg.optim.leader_weight;
-    learner.config.self_imitation = cfg.optim.self_imitation;
-    learner.config.imitation_samples = cfg.optim.imitation_samples;
-    learner.config.imitation_search = cfg.optim.imitation_search;
-    learner.config.imitation_starts = cfg.optim.imitation_starts;
+    // Every optimiser setting is the configuration's, also on resume (a
+    // run continued with a changed train.toml); the checkpoint keeps Adam's state.
+    learner.reconfigure(cfg.optim.clone()).context("--resume")?;
     std::fs::write(log_dir.join("run.toml"), toml::to_string(cfg)?)?;
     let validation = match &cfg.validate {
         Some(v) => Some(Validation::read(v)?),
