@@ -76,7 +76,7 @@ pub fn run(opts: &ActorOptions, stop: Arc<AtomicBool>) -> Result<ActorReport> {
     if let Some(url) = &opts.learner {
         check_url(url)?;
     }
-    let (link, outgoing) = Link::new(Backend::Flex);
+    let (link, outgoing) = Link::new(Backend::Flex, opts.workers);
     let transport: std::thread::JoinHandle<Result<()>> = match &opts.learner {
         None => {
             let t = ipc::connect_actor(link.clone(), outgoing, opts.run.clone(), opts.id, stop.clone())?;

@@ -92,7 +92,7 @@ fn main() {
         };
         let (hub, inbox) = Hub::new(config, w.clone(), 0, 4);
         let stop = Arc::new(AtomicBool::new(false));
-        let (link, outgoing) = Link::new(Backend::Flex);
+        let (link, outgoing) = Link::new(Backend::Flex, 1);
         let rt = tokio::runtime::Runtime::new().unwrap();
         let mut threads = Vec::new();
         if transport == "iceoryx2" {

@@ -66,10 +66,6 @@ pub struct Link {
     backend: Backend,
 }
 
-/// Batches waiting for the transport; small, so workers pause (rather than
-/// pile up memory) while the learner is away.
-const OUTGOING: usize = 1;
-
 impl Started {
     /// Counts a batch about to start under `held`, or says to wait: the
     /// run is synchronous and a step's worth of `held` is under way,
@@ -99,9 +95,14 @@ impl Started {
 }
 
 impl Link {
-    /// A link and the receiver of outgoing batches, which the transport drains.
-    pub fn new(backend: Backend) -> (Arc<Link>, mpsc::Receiver<v1::TrajectoryBatch>) {
-        let (tx, rx) = mpsc::channel(OUTGOING);
+    /// A link for `workers` worker threads and the receiver of outgoing
+    /// batches, which the transport drains. The queue holds one batch per
+    /// worker: a worker reserves its slot before it rolls out (see
+    /// [`Link::reserve`]), so with fewer slots the workers would take
+    /// turns instead of rolling out at once, and with more, batches would
+    /// pile up (and age) while the learner is away.
+    pub fn new(backend: Backend, workers: usize) -> (Arc<Link>, mpsc::Receiver<v1::TrajectoryBatch>) {
+        let (tx, rx) = mpsc::channel(workers.max(1));
         let link = Link {
             state: Mutex::new(State::default()),
             changed: Condvar::new(),
@@ -296,7 +297,7 @@ mod tests {
     /// As [`link_at`], for a learner of `max_staleness` training on
     /// `instances_per_step` instances (4 per actor batch).
     fn link_of(version: u64, max_staleness: u32, instances_per_step: u32) -> (Arc<Link>, Vec<u8>) {
-        let (link, _rx) = Link::new(Backend::Flex);
+        let (link, _rx) = Link::new(Backend::Flex, 1);
         let config = v1::RunConfig {
             problem: "pdp10-cluster".into(),
             model: Some(model_to_wire(&tiny())),
@@ -352,6 +353,19 @@ mod tests {
     }
 
     #[test]
+    fn every_worker_can_hold_a_slot_at_once() {
+        let (link, _rx) = Link::new(Backend::Flex, 3);
+        // Stopped, `reserve` returns a free slot at once, or None where it would wait.
+        let stop = AtomicBool::new(true);
+        let held: Vec<_> = (0..3).map(|_| link.reserve(&stop)).collect();
+        assert!(
+            held.iter().all(Option::is_some),
+            "a worker would wait for another's slot"
+        );
+        assert!(link.reserve(&stop).is_none(), "more slots than workers");
+    }
+
+    #[test]
     fn a_synchronous_actor_starts_one_step_per_version() {
         // The learner trains on 10 instances: three batches of 4, the last split.
         let (link, bytes) = link_of(7, 0, 10);
@@ -397,7 +411,7 @@ mod tests {
 
     #[test]
     fn a_config_whose_symmetries_do_not_divide_its_batches_is_refused() {
-        let (link, _rx) = Link::new(Backend::Flex);
+        let (link, _rx) = Link::new(Backend::Flex, 1);
         let config = |symmetries| v1::RunConfig {
             problem: "pdp10-cluster".into(),
             model: Some(model_to_wire(&tiny())),
