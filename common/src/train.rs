@@ -365,7 +365,7 @@ impl Learner {
         let nll = |t: &Trajectories| self.log_probs_of(model, enc, t).mean().neg();
         let mut loss = loss;
         if w_best > 0.0 {
-            let mut best = per_start.clone().shortest_per_instance();
+            let mut best = per_start.shortest_per_instance();
             if search {
                 best = best.improved_by_local_search();
             }
@@ -631,7 +631,7 @@ impl<'a> Trajectories<'a> {
 
     /// Each instance's shortest row (the first of equals): the one target per
     /// instance that [`OptimConfig::self_imitation`] teaches.
-    pub fn shortest_per_instance(self) -> Self {
+    pub fn shortest_per_instance(&self) -> Self {
         let p = self.per_instance.max(1);
         let rows: Vec<usize> = self
             .costs
@@ -640,7 +640,7 @@ impl<'a> Trajectories<'a> {
             .map(|(i, c)| i * p + (0..c.len()).fold(0, |b, k| if c[k] < c[b] { k } else { b }))
             .collect();
         Trajectories {
-            instances: self.instances,
+            instances: self.instances.clone(),
             per_instance: 1,
             actions: rows.iter().map(|&k| self.actions[k].clone()).collect(),
             behaviour_log_prob: rows.iter().map(|&k| self.behaviour_log_prob[k]).collect(),
