@@ -427,12 +427,19 @@ fn a_grpc_actor_beyond_max_actors_waits_for_a_slot() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let run = format!("t-cap-{}", std::process::id());
-    let mut l = learner(dir.path(), &run, &["--max-steps", "6", "--max-actors", "1"]);
+    // No step budget: with one of a few steps the first actor could finish
+    // the run before the second had started (it did, once, on an idle
+    // machine); the learner is stopped once the second has been turned away.
+    let mut l = learner(dir.path(), &run, &["--max-steps", "100000", "--max-actors", "1"]);
     let url = grpc_url(&mut l);
     let mut first = actor(&["--learner", &url, "--run", &run, "--workers", "1", "--id", "1"]);
     first.wait_for("weights version", Duration::from_secs(60));
     let mut second = actor(&["--learner", &url, "--run", &run, "--workers", "1", "--id", "2"]);
     second.wait_for("at most 1 gRPC actors", Duration::from_secs(60));
+    // The first goes on training while the second waits.
+    let waiting = metrics(dir.path()).len();
+    wait_steps(dir.path(), waiting + 2);
+    signal(l.child.id(), "-TERM");
     let (ok, text) = l.finish(Duration::from_secs(240));
     assert!(ok, "learner failed:\n{text}");
     let (ok, text) = first.finish(Duration::from_secs(30));
