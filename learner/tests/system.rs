@@ -218,13 +218,18 @@ fn a_late_joining_actor_gets_the_current_weights_before_its_first_batch() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let run = format!("t-late-{}", std::process::id());
-    let mut l = learner(dir.path(), &run, &["--max-steps", "14", "--max-staleness", "100"]);
+    // No step budget, as in the max-actors test: the first actor alone could
+    // end a short run before the second one's first batch arrived.
+    let mut l = learner(dir.path(), &run, &["--max-steps", "100000", "--max-staleness", "100"]);
     l.wait_for("gRPC on", Duration::from_secs(60));
     let _a0 = actor(&["--run", &run, "--workers", "1", "--id", "0"]);
     wait_steps(dir.path(), 5);
     let joined_at = metrics(dir.path()).len() as u64;
     let mut a1 = actor(&["--run", &run, "--workers", "1", "--id", "1"]);
     let line = a1.wait_for("weights version", Duration::from_secs(60));
+    let held = metrics(dir.path()).len();
+    wait_steps(dir.path(), held + 9);
+    signal(l.child.id(), "-TERM");
     let (ok, text) = l.finish(Duration::from_secs(240));
     assert!(ok, "learner failed:\n{text}");
     let s = summary(dir.path());
