@@ -227,8 +227,7 @@ fn a_late_joining_actor_gets_the_current_weights_before_its_first_batch() {
     let joined_at = metrics(dir.path()).len() as u64;
     let mut a1 = actor(&["--run", &run, "--workers", "1", "--id", "1"]);
     let line = a1.wait_for("weights version", Duration::from_secs(60));
-    let held = metrics(dir.path()).len();
-    wait_steps(dir.path(), held + 9);
+    wait_more_steps(dir.path(), 9);
     signal(l.child.id(), "-TERM");
     let (ok, text) = l.finish(Duration::from_secs(240));
     assert!(ok, "learner failed:\n{text}");
@@ -316,8 +315,7 @@ fn supervised_actors_restart_sigterm_checkpoints_and_resume_continues() {
     l.wait_for("restarting", Duration::from_secs(30));
     let second = pid_in(&l.wait_for("started actor 0", Duration::from_secs(30)));
     assert_ne!(first, second);
-    let before = metrics(dir.path()).len();
-    wait_steps(dir.path(), before + 3);
+    wait_more_steps(dir.path(), 3);
     signal(l.child.id(), "-TERM");
     let (ok, text) = l.finish(Duration::from_secs(60));
     assert!(ok, "learner failed after SIGTERM:\n{text}");
@@ -442,8 +440,7 @@ fn a_grpc_actor_beyond_max_actors_waits_for_a_slot() {
     let mut second = actor(&["--learner", &url, "--run", &run, "--workers", "1", "--id", "2"]);
     second.wait_for("at most 1 gRPC actors", Duration::from_secs(60));
     // The first goes on training while the second waits.
-    let waiting = metrics(dir.path()).len();
-    wait_steps(dir.path(), waiting + 2);
+    wait_more_steps(dir.path(), 2);
     signal(l.child.id(), "-TERM");
     let (ok, text) = l.finish(Duration::from_secs(240));
     assert!(ok, "learner failed:\n{text}");

@@ -289,6 +289,11 @@ pub fn wait_steps(dir: &Path, at_least: usize) {
     }
 }
 
+/// Waits until the run has logged `more` steps beyond those logged now.
+pub fn wait_more_steps(dir: &Path, more: usize) {
+    wait_steps(dir, metrics(dir).len() + more);
+}
+
 /// The step of the checkpoint in the run's log dir.
 pub fn checkpoint_step(dir: &Path) -> u64 {
     let state: Value =
