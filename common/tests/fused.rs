@@ -305,3 +305,77 @@ fn the_fused_pointer_decoder_matches_the_composed_one_in_values_and_all_five_gra
         assert!(l.contains(&common::model::attention::MASKED), "masked nodes ({case})");
     }
 }
+
+#[test]
+fn the_fused_attention_matches_the_composed_one_in_values_and_all_three_gradients() {
+    use common::model::attention::{merge_heads, multi_head, split_heads};
+    let mut rng = Pcg64::seed(15);
+    // (batch, heads, queries, keys, d, mask): an encoder branch at pdp10 with the
+    // default head width, with and without a mask of one row per query; the depot
+    // cross-attention (one query); keys not a multiple of the kernel's 8 lanes,
+    // and other shapes the kernels take (8 heads of 8 columns, 4 of 32). (Every mask row allows a key: the
+    // composed softmax of a row that allows none is 0 / 0.)
+    for (batch, heads, s, t, d, masked) in [
+        (3, 8, 11, 11, 128, false),
+        (3, 8, 11, 11, 128, true),
+        (2, 8, 1, 20, 128, false),
+        (2, 8, 5, 13, 64, true),
+        (2, 4, 4, 9, 128, true),
+    ] {
+        let dk = d / heads;
+        let (xq, xk, xv) = (
+            random([1, batch, s, d], 1.0, &mut rng),
+            random([1, batch, t, d], 1.0, &mut rng),
+            random([1, batch, t, d], 1.0, &mut rng),
+        );
+        let allowed = if masked {
+            mask([1, 1, s, t], &mut rng)
+        } else {
+            vec![1.0; s * t]
+        };
+        let up = random([1, batch, s, d], 1.0, &mut rng);
+        let run = |fused_op: bool| {
+            let dev = device();
+            let leaf = |x: &[f32], n: usize| {
+                Tensor::<3>::from_data(TensorData::new(x.to_vec(), [batch, n, d]), &dev).require_grad()
+            };
+            let (q, k, v) = (leaf(&xq, s), leaf(&xk, t), leaf(&xv, t));
+            let a = Tensor::<4>::from_data(TensorData::new(allowed.clone(), [1, 1, s, t]), &dev);
+            let out = if fused_op {
+                multi_head(q.clone(), k.clone(), v.clone(), heads, masked.then(|| a.clone()))
+            } else {
+                let (qh, kh, vh) = (
+                    split_heads(q.clone(), heads),
+                    split_heads(k.clone(), heads),
+                    split_heads(v.clone(), heads),
+                );
+                let scores = qh.matmul(kh.swap_dims(2, 3)).div_scalar((dk as f64).sqrt());
+                merge_heads(composed::masked_softmax(scores, a, 3).matmul(vh))
+            };
+            let w = Tensor::<3>::from_data(TensorData::new(up.clone(), [batch, s, d]), &dev);
+            let grads = (out.clone() * w).sum().backward();
+            (
+                values(out),
+                [q, k, v].map(|x| values(x.grad(&grads).expect("a gradient"))),
+            )
+        };
+        let ((out, grads), (out0, grads0)) = (run(true), run(false));
+        let case = format!("B {batch}, heads {heads}, S {s}, T {t}, d {d}, masked {masked}");
+        assert_close(&out, &out0, 1e-5, &format!("output ({case})"));
+        for ((g, g0), what) in grads.iter().zip(&grads0).zip(["q", "k", "v"]) {
+            assert_close(g, g0, 1e-4, &format!("gradient of {what} ({case})"));
+            assert!(g.iter().any(|&x| x != 0.0), "{what}: a live gradient ({case})");
+        }
+    }
+    // Without autodiff too: the inference encoder's path.
+    let dev = Device::flex();
+    let x = Tensor::<3>::from_data(TensorData::new(random([1, 2, 4, 64], 1.0, &mut rng), [2, 4, 64]), &dev);
+    let ones = Tensor::<2>::ones([1, 4], &dev);
+    let out = fused::attention::attention(x.clone(), x.clone(), x.clone(), ones, 4);
+    let composed_out = {
+        let h = split_heads(x, 4);
+        let scores = h.clone().matmul(h.clone().swap_dims(2, 3)).div_scalar(4.0); // sqrt(dk = 16)
+        merge_heads(burn::tensor::activation::softmax(scores, 3).matmul(h))
+    };
+    assert_close(&values(out), &values(composed_out), 1e-5, "output without autodiff");
+}

@@ -41,11 +41,54 @@ impl QkvProjection {
         n_heads: usize,
         bias: Option<Tensor<4>>,
     ) -> Tensor<3> {
-        let q = split_heads(linear(&self.wq, queries), n_heads);
-        let k = split_heads(linear(&self.wk, keys_values.clone()), n_heads);
-        let v = split_heads(linear(&self.wv, keys_values), n_heads);
-        merge_heads(scaled_dot_product(q, k, v, bias))
+        let q = linear(&self.wq, queries);
+        let k = linear(&self.wk, keys_values.clone());
+        let v = linear(&self.wv, keys_values);
+        multi_head(q, k, v, n_heads, bias)
     }
+}
+
+/// The most keys for which the learner (autodiff) takes the fused attention.
+/// Its backward is a few vector operations per (query, key) pair for all
+/// heads, where the composed path's four batched products per head run at
+/// gemm's rate once there are enough keys: interleaved `learner bench
+/// --what train` runs (2026-12-18) had the fused pass 10 % faster at pdp10
+/// (11 keys), 1.5 % slower at pdp20 (21) and 12 % slower at pdp80 (81).
+/// Without autodiff (rollouts, evaluation) it was faster at every size.
+pub const FUSED_BACKWARD_MAX_KEYS: usize = 16;
+
+/// The heads' [`scaled_dot_product`] of projected queries `q` [B, S, d] over
+/// projected keys and values `k`, `v` [B, T, d], concatenated: [B, S, d].
+/// `allowed` (1 / 0) broadcasts to [B, heads, S, T].
+///
+/// On flex, with a mask shared by every instance and head (the encoder's),
+/// one fused operation ([`super::fused::attention`]) instead of split heads,
+/// two batched products and the merge (same values and gradients: tested):
+/// always without autodiff, and with it up to [`FUSED_BACKWARD_MAX_KEYS`].
+pub fn multi_head(q: Tensor<3>, k: Tensor<3>, v: Tensor<3>, n_heads: usize, allowed: Option<Tensor<4>>) -> Tensor<3> {
+    #[cfg(feature = "flex")]
+    if super::fused::available(&q.device())
+        && super::fused::attention::supported(n_heads, q.dims()[2] / n_heads)
+        && (k.dims()[1] <= FUSED_BACKWARD_MAX_KEYS || !(q.is_tracked() || k.is_tracked() || v.is_tracked()))
+    {
+        let [s, t] = [q.dims()[1], k.dims()[1]];
+        let shared = match &allowed {
+            None => Some(Tensor::ones([1, t], &q.device())),
+            Some(a) => match a.dims() {
+                [1, 1, rows, cols] if (rows == s || rows == 1) && cols == t => Some(a.clone().reshape([rows, cols])),
+                _ => None,
+            },
+        };
+        if let Some(mask) = shared {
+            return super::fused::attention::attention(q, k, v, mask, n_heads);
+        }
+    }
+    let (q, k, v) = (
+        split_heads(q, n_heads),
+        split_heads(k, n_heads),
+        split_heads(v, n_heads),
+    );
+    merge_heads(scaled_dot_product(q, k, v, allowed))
 }
 
 /// [B, S, d] -> [B, heads, S, d / heads]

@@ -293,6 +293,53 @@ fn weighted_block<const W: usize>(
     }
 }
 
+/// `out[h] = a_h . b_h` for each head's slice of dk in rows a and b of d.
+#[inline(always)]
+pub fn head_dots(a: &[f32], b: &[f32], heads: usize, dk: usize, avx2: bool, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 && heads == 8 && dk == 16 {
+        // SAFETY: the caller's `avx2` says the CPU has AVX2 and FMA ([`has_avx2_fma`]).
+        unsafe { head_dots_8x16_avx2_fma(a, b, out) };
+        return;
+    }
+    let _ = avx2;
+    for (h, o) in out.iter_mut().enumerate().take(heads) {
+        let (a, b) = (&a[h * dk..][..dk], &b[h * dk..][..dk]);
+        *o = a.iter().zip(b).map(|(x, y)| x * y).sum();
+    }
+}
+
+/// [`head_dots`] for 8 heads of 16 on AVX2 with FMA: each head's 16
+/// products folded to 8 lanes, then one transposing tree of horizontal adds
+/// gives all eight sums in one vector (the compiler kept such dots scalar).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn head_dots_8x16_avx2_fma(a: &[f32], b: &[f32], out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    assert!(a.len() >= 128 && b.len() >= 128 && out.len() >= 8);
+    // SAFETY: loads of 8 within the first 128 floats of a and b, one store of 8 into out: in bounds by the assert.
+    unsafe {
+        let s: [__m256; 8] = std::array::from_fn(|h| {
+            let (pa, pb) = (a.as_ptr().add(h * 16), b.as_ptr().add(h * 16));
+            _mm256_fmadd_ps(
+                _mm256_loadu_ps(pa.add(8)),
+                _mm256_loadu_ps(pb.add(8)),
+                _mm256_mul_ps(_mm256_loadu_ps(pa), _mm256_loadu_ps(pb)),
+            )
+        });
+        let (t0, t1) = (_mm256_hadd_ps(s[0], s[1]), _mm256_hadd_ps(s[2], s[3]));
+        let (t2, t3) = (_mm256_hadd_ps(s[4], s[5]), _mm256_hadd_ps(s[6], s[7]));
+        let (u0, u1) = (_mm256_hadd_ps(t0, t1), _mm256_hadd_ps(t2, t3));
+        // u0 = [s0..s3 over lanes 0-3 | s0..s3 over lanes 4-7], u1 the same for s4..s7.
+        let sums = _mm256_add_ps(
+            _mm256_permute2f128_ps(u0, u1, 0x20),
+            _mm256_permute2f128_ps(u0, u1, 0x31),
+        );
+        _mm256_storeu_ps(out.as_mut_ptr(), sums);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -19,7 +19,8 @@
 //!   `dx_j = dz_j C (1 - tanh^2 x_j)` when clipped.
 //!
 //! * the pointer decoders' policy over each query's feasible nodes (see
-//!   [`pointer`]), its own extension trait.
+//!   [`pointer`]), and the encoder's multi-head attention (see
+//!   [`attention`]), each its own extension trait.
 //!
 //! * the (batched) matrix product (see [`FusedOps::matmul`]), for the linear
 //!   layers and the attentions ([`super::dense`]): burn-flex's own zeroes and
@@ -177,6 +178,9 @@ pub mod kernels;
 
 /// The pointer decoders' policy over the feasible nodes only, forward and backward.
 pub mod pointer;
+
+/// Multi-head attention on the projections' own layout, forward and backward.
+pub mod attention;
 
 impl FusedOps for Flex {
     fn masked_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>) -> FloatTensor<Self> {
