@@ -6,14 +6,15 @@ use crate::instance::Instance;
 use crate::model::{Encoded, Policy, PolicyConfig, PomoStart, Queries};
 use crate::rollout::{RouteState, decided_steps};
 use burn::module::Module;
-use burn::optim::{
-    AdamConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig,
-};
+use burn::optim::{GradientsAccumulator, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+mod adam;
 mod checkpoint;
 mod local;
+
+pub use adam::FusedAdam;
 pub use checkpoint::{
     CheckpointError, export_policy, load_policy, policy_from_bytes, policy_to_bytes, policy_to_bytes_f16,
 };
@@ -276,7 +277,7 @@ impl Learner {
         let device = device.clone().autodiff();
         Learner {
             model: Policy::init(policy, &device, seed),
-            optim: adam(&config).init(),
+            optim: optimizer(&config),
             config,
             step: 0,
             seed,
@@ -539,11 +540,14 @@ fn leader_factors(costs: &[f64], group: usize, leader: f64) -> Vec<f32> {
     f
 }
 
-fn adam(cfg: &OptimConfig) -> AdamConfig {
+/// Adam (fused on flex: see [`FusedAdam`]), with the configured gradient clipping.
+fn optimizer(cfg: &OptimConfig) -> ModuleOptimizer {
     // epsilon 1e-8 as PyTorch's Adam, which the authors trained with.
-    AdamConfig::new()
-        .with_epsilon(1e-8)
-        .with_grad_clipping(cfg.grad_clip_norm.map(GradientClippingConfig::Norm))
+    let optim = ModuleOptimizer::from(FusedAdam::new(1e-8));
+    match cfg.grad_clip_norm {
+        Some(norm) => optim.with_grad_clipping(GradientClippingConfig::Norm(norm).init()),
+        None => optim,
+    }
 }
 
 /// `instances` encoded by `model` as given (no symmetry): what the learner trains on.

@@ -2,7 +2,7 @@
 //! the policy alone as bytes (what the learner broadcasts to actors and
 //! `learner export` ships, f16 or f32).
 
-use super::{Learner, OptimConfig, adam};
+use super::{Learner, OptimConfig, optimizer};
 use crate::model::{Policy, PolicyConfig};
 use burn::module::Module;
 use burn::store::ModuleRecord;
@@ -70,10 +70,7 @@ impl Learner {
             // burn builds the clipping into the optimiser: rebuild it around the same state.
             let what = Path::new("<optimiser state>");
             let bytes = self.optim.into_bytes().map_err(|e| format_err(what, e))?;
-            self.optim = adam(&config)
-                .init()
-                .from_bytes(bytes)
-                .map_err(|e| format_err(what, e))?;
+            self.optim = optimizer(&config).from_bytes(bytes).map_err(|e| format_err(what, e))?;
         }
         self.config = config;
         Ok(())
@@ -87,8 +84,7 @@ impl Learner {
         learner.model = model;
         let optim_path = dir.join("optim.bpk");
         let bytes = std::fs::read(&optim_path).map_err(|e| io_err(&optim_path, e))?;
-        learner.optim = adam(&state.optim)
-            .init()
+        learner.optim = optimizer(&state.optim)
             .from_bytes(Bytes::from_bytes_vec(bytes))
             .map_err(|e| format_err(&optim_path, e))?;
         learner.step = state.step;
