@@ -105,8 +105,8 @@ impl Inputs {
         }
     }
 
-    /// The output [B, S, d] and the attention weights [B, S, T, heads] (for backward).
-    fn forward(&self) -> (FloatTensor<Flex>, Vec<f32>) {
+    /// The output [B, S, d] and, with `keep`, the attention weights [B, S, T, heads] (for backward).
+    fn forward(&self, keep: bool) -> (FloatTensor<Flex>, Vec<f32>) {
         let dims = self.dims();
         let (q, k, v, a) = (
             values(&self.q).1,
@@ -114,7 +114,7 @@ impl Inputs {
             values(&self.v).1,
             values(&self.allowed).1,
         );
-        let (out, w) = kernels::forward(&q, &k, &v, &a, dims);
+        let (out, w) = kernels::forward(&q, &k, &v, &a, dims, keep);
         (tensor(out, &[dims.batch, dims.queries, dims.d]), w)
     }
 
@@ -147,7 +147,7 @@ impl AttentionOps for Flex {
             allowed,
             heads,
         }
-        .forward()
+        .forward(false)
         .0
     }
 }
@@ -190,10 +190,10 @@ impl<C: CheckpointStrategy> AttentionOps for Autodiff<Flex, C> {
         };
         match AttentionBackward.prepare::<C>(nodes).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
-                let (out, w) = inputs.forward();
+                let (out, w) = inputs.forward(true);
                 prep.finish((inputs, w), out)
             }
-            OpsKind::UnTracked(prep) => prep.finish(inputs.forward().0),
+            OpsKind::UnTracked(prep) => prep.finish(inputs.forward(false).0),
         }
     }
 }

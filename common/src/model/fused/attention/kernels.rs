@@ -97,16 +97,18 @@ fn softmax_over_keys<const H: usize>(scores: &mut [f32], allowed: &[f32]) {
     }
 }
 
-/// The output [B, S, d] and the weights [B, S, T, heads].
-pub fn forward(q: &[f32], k: &[f32], v: &[f32], allowed: &[f32], dims: Dims) -> (Vec<f32>, Vec<f32>) {
+/// The output [B, S, d] and, with `keep`, the weights [B, S, T, heads]
+/// (for the backward pass; without it, empty: rollouts and evaluation need
+/// only one query's weights at a time).
+pub fn forward(q: &[f32], k: &[f32], v: &[f32], allowed: &[f32], dims: Dims, keep: bool) -> (Vec<f32>, Vec<f32>) {
     let avx2 = has_avx2_fma();
     match (dims.heads, dims.d / dims.heads) {
-        (4, 8) => forward_dk::<4, 8>(q, k, v, allowed, dims, avx2),
-        (4, 16) => forward_dk::<4, 16>(q, k, v, allowed, dims, avx2),
-        (4, 32) => forward_dk::<4, 32>(q, k, v, allowed, dims, avx2),
-        (8, 8) => forward_dk::<8, 8>(q, k, v, allowed, dims, avx2),
-        (8, 16) => forward_dk::<8, 16>(q, k, v, allowed, dims, avx2),
-        (8, 32) => forward_dk::<8, 32>(q, k, v, allowed, dims, avx2),
+        (4, 8) => forward_dk::<4, 8>(q, k, v, allowed, dims, keep, avx2),
+        (4, 16) => forward_dk::<4, 16>(q, k, v, allowed, dims, keep, avx2),
+        (4, 32) => forward_dk::<4, 32>(q, k, v, allowed, dims, keep, avx2),
+        (8, 8) => forward_dk::<8, 8>(q, k, v, allowed, dims, keep, avx2),
+        (8, 16) => forward_dk::<8, 16>(q, k, v, allowed, dims, keep, avx2),
+        (8, 32) => forward_dk::<8, 32>(q, k, v, allowed, dims, keep, avx2),
         (h, dk) => panic!("attention kernels for {h} heads of {dk} columns: see `supported`"),
     }
 }
@@ -118,6 +120,7 @@ fn forward_dk<const H: usize, const DK: usize>(
     v: &[f32],
     allowed: &[f32],
     dims: Dims,
+    keep: bool,
     avx2: bool,
 ) -> (Vec<f32>, Vec<f32>) {
     let Dims {
@@ -130,12 +133,13 @@ fn forward_dk<const H: usize, const DK: usize>(
     let heads = H;
     let scale = 1.0 / (DK as f32).sqrt();
     let mut out = vec![0f32; batch * queries * d];
-    let mut w = vec![0f32; batch * queries * keys * heads];
+    let mut w = vec![0f32; if keep { batch * queries } else { 1 } * keys * heads];
     for b in 0..batch {
         let (kb, vb) = (&k[b * keys * d..][..keys * d], &v[b * keys * d..][..keys * d]);
         for s in 0..queries {
             let qs = &q[(b * queries + s) * d..][..d];
-            let ws = &mut w[(b * queries + s) * keys * heads..][..keys * heads];
+            let at = if keep { (b * queries + s) * keys * heads } else { 0 };
+            let ws = &mut w[at..][..keys * heads];
             for (kt, wt) in kb.chunks_exact(d).zip(ws.chunks_exact_mut(heads)) {
                 head_dots(qs, kt, heads, DK, avx2, wt);
             }
@@ -147,6 +151,9 @@ fn forward_dk<const H: usize, const DK: usize>(
                 heads_axpy::<DK>(wt, vt, os);
             }
         }
+    }
+    if !keep {
+        w.clear();
     }
     (out, w)
 }
