@@ -39,11 +39,32 @@ impl Dims {
     }
 }
 
-/// The head counts and widths (d / heads) the kernels are compiled for (the
-/// default model has 8 heads of 16): a key's heads, and a head's slice of a
-/// row, are then vectors of a constant length. Others take the composed path.
+/// `$f::<H, DK>(args)` for the shape (heads, d / heads) = `($heads, $dk)`,
+/// `$other` for a shape the kernels are not compiled for: the one list of
+/// those shapes (the default model has 8 heads of 16), which [`supported`],
+/// [`forward`] and [`backward`] all read. With H and DK constants, a key's
+/// heads and a head's slice of a row are vectors of a constant length.
+macro_rules! by_shape {
+    ($heads:expr, $dk:expr, $f:ident($($arg:expr),*), $other:expr) => {
+        match ($heads, $dk) {
+            (4, 8) => $f::<4, 8>($($arg),*),
+            (4, 16) => $f::<4, 16>($($arg),*),
+            (4, 32) => $f::<4, 32>($($arg),*),
+            (8, 8) => $f::<8, 8>($($arg),*),
+            (8, 16) => $f::<8, 16>($($arg),*),
+            (8, 32) => $f::<8, 32>($($arg),*),
+            _ => $other,
+        }
+    };
+}
+
+/// Whether the kernels are compiled for `heads` heads of `dk` columns
+/// (see [`by_shape`]); others take the composed path.
 pub fn supported(heads: usize, dk: usize) -> bool {
-    matches!(heads, 4 | 8) && matches!(dk, 8 | 16 | 32)
+    fn compiled<const H: usize, const DK: usize>() -> bool {
+        true
+    }
+    by_shape!(heads, dk, compiled(), false)
 }
 
 /// `y[h dk + c] += a[h] x[h dk + c]`: each head's slice of row x scaled by its own factor.
@@ -101,16 +122,16 @@ fn softmax_over_keys<const H: usize>(scores: &mut [f32], allowed: &[f32]) {
 /// (for the backward pass; without it, empty: rollouts and evaluation need
 /// only one query's weights at a time).
 pub fn forward(q: &[f32], k: &[f32], v: &[f32], allowed: &[f32], dims: Dims, keep: bool) -> (Vec<f32>, Vec<f32>) {
-    let avx2 = has_avx2_fma();
-    match (dims.heads, dims.d / dims.heads) {
-        (4, 8) => forward_dk::<4, 8>(q, k, v, allowed, dims, keep, avx2),
-        (4, 16) => forward_dk::<4, 16>(q, k, v, allowed, dims, keep, avx2),
-        (4, 32) => forward_dk::<4, 32>(q, k, v, allowed, dims, keep, avx2),
-        (8, 8) => forward_dk::<8, 8>(q, k, v, allowed, dims, keep, avx2),
-        (8, 16) => forward_dk::<8, 16>(q, k, v, allowed, dims, keep, avx2),
-        (8, 32) => forward_dk::<8, 32>(q, k, v, allowed, dims, keep, avx2),
-        (h, dk) => panic!("attention kernels for {h} heads of {dk} columns: see `supported`"),
-    }
+    let (avx2, dk) = (has_avx2_fma(), dims.d / dims.heads);
+    by_shape!(
+        dims.heads,
+        dk,
+        forward_dk(q, k, v, allowed, dims, keep, avx2),
+        panic!(
+            "attention kernels for {} heads of {dk} columns: see `supported`",
+            dims.heads
+        )
+    )
 }
 
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
@@ -160,16 +181,16 @@ fn forward_dk<const H: usize, const DK: usize>(
 
 /// The gradients [dq, dk, dv] from the output's gradient `g` [B, S, d].
 pub fn backward(q: &[f32], k: &[f32], v: &[f32], w: &[f32], g: &[f32], dims: Dims) -> [Vec<f32>; 3] {
-    let avx2 = has_avx2_fma();
-    match (dims.heads, dims.d / dims.heads) {
-        (4, 8) => backward_dk::<4, 8>(q, k, v, w, g, dims, avx2),
-        (4, 16) => backward_dk::<4, 16>(q, k, v, w, g, dims, avx2),
-        (4, 32) => backward_dk::<4, 32>(q, k, v, w, g, dims, avx2),
-        (8, 8) => backward_dk::<8, 8>(q, k, v, w, g, dims, avx2),
-        (8, 16) => backward_dk::<8, 16>(q, k, v, w, g, dims, avx2),
-        (8, 32) => backward_dk::<8, 32>(q, k, v, w, g, dims, avx2),
-        (h, dk) => panic!("attention kernels for {h} heads of {dk} columns: see `supported`"),
-    }
+    let (avx2, dk) = (has_avx2_fma(), dims.d / dims.heads);
+    by_shape!(
+        dims.heads,
+        dk,
+        backward_dk(q, k, v, w, g, dims, avx2),
+        panic!(
+            "attention kernels for {} heads of {dk} columns: see `supported`",
+            dims.heads
+        )
+    )
 }
 
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
