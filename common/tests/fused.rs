@@ -379,3 +379,57 @@ fn the_fused_attention_matches_the_composed_one_in_values_and_all_three_gradient
     };
     assert_close(&values(out), &values(composed_out), 1e-5, "output without autodiff");
 }
+
+#[test]
+fn the_fused_add_and_instance_norm_matches_the_composed_one_in_values_and_all_four_gradients() {
+    let mut rng = Pcg64::seed(21);
+    // (batch, nodes, d): an encoder layer at pdp10, one with few nodes and
+    // channels not a multiple of the 8 lanes.
+    for (batch, n, d) in [(3, 11, 128), (2, 3, 20)] {
+        let (xs, rs, ws) = (
+            random([1, batch, n, d], 2.0, &mut rng),
+            random([1, batch, n, d], 2.0, &mut rng),
+            random([1, batch, n, d], 1.0, &mut rng),
+        );
+        let (gs, bs) = (random([1, 1, 1, d], 1.0, &mut rng), random([1, 1, 1, d], 1.0, &mut rng));
+        let run = |fused_op: bool| {
+            let dev = device();
+            let leaf3 =
+                |v: &[f32]| Tensor::<3>::from_data(TensorData::new(v.to_vec(), [batch, n, d]), &dev).require_grad();
+            let leaf1 = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [d]), &dev).require_grad();
+            let (x, r, gamma, beta) = (leaf3(&xs), leaf3(&rs), leaf1(&gs), leaf1(&bs));
+            let out = if fused_op {
+                fused::norm::add_instance_norm(x.clone(), r.clone(), gamma.clone(), beta.clone())
+            } else {
+                let s = x.clone() + r.clone();
+                let centred = s.clone() - s.mean_dim(1);
+                let var = centred.clone().square().mean_dim(1);
+                let eps = common::model::encoder::NORM_EPS as f64;
+                centred / (var + eps).sqrt() * gamma.clone().reshape([1, 1, d]) + beta.clone().reshape([1, 1, d])
+            };
+            let w = Tensor::<3>::from_data(TensorData::new(ws.clone(), [batch, n, d]), &dev);
+            let grads = (out.clone() * w).sum().backward();
+            let g3 = |t: &Tensor<3>| values(t.grad(&grads).expect("a gradient"));
+            let g1 = |t: &Tensor<1>| values(t.grad(&grads).expect("a gradient"));
+            (values(out), [g3(&x), g3(&r), g1(&gamma), g1(&beta)])
+        };
+        let ((out, grads), (out0, grads0)) = (run(true), run(false));
+        let case = format!("B {batch}, N {n}, d {d}");
+        assert_close(&out, &out0, 1e-5, &format!("output ({case})"));
+        for ((g, g0), what) in grads.iter().zip(&grads0).zip(["x", "residual", "gamma", "beta"]) {
+            assert_close(g, g0, 1e-4, &format!("gradient of {what} ({case})"));
+            assert!(g.iter().any(|&v| v.abs() > 1e-3), "{what}: a live gradient ({case})");
+        }
+        // Without autodiff (the inference encoder) the same values.
+        let dev = Device::flex();
+        let t3 = |v: &[f32]| Tensor::<3>::from_data(TensorData::new(v.to_vec(), [batch, n, d]), &dev);
+        let t1 = |v: &[f32]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [d]), &dev);
+        let plain = fused::norm::add_instance_norm(t3(&xs), t3(&rs), t1(&gs), t1(&bs));
+        assert_close(
+            &values(plain),
+            &out0,
+            1e-5,
+            &format!("output without autodiff ({case})"),
+        );
+    }
+}

@@ -30,6 +30,9 @@ impl FeedForward {
     }
 }
 
+/// The normalisations' variance stabiliser.
+pub const NORM_EPS: f32 = 1e-5;
+
 /// Instance normalisation (statistics over the nodes of an instance, per
 /// channel) or layer normalisation (over the channels of a node), each with a
 /// learned scale and shift.
@@ -53,13 +56,24 @@ impl Normalization {
         }
     }
 
+    /// "Add & norm": the normalisation of `x + sublayer` ([B, N, d] both) -> [B, N, d].
+    /// On flex, instance normalisation is one fused operation
+    /// ([`super::fused::norm`]; same values and gradients: tested).
+    pub fn add_forward(&self, x: Tensor<3>, sublayer: Tensor<3>) -> Tensor<3> {
+        #[cfg(feature = "flex")]
+        if self.dim == 1 && super::fused::available(&x.device()) {
+            return super::fused::norm::add_instance_norm(x, sublayer, self.gamma.val(), self.beta.val());
+        }
+        self.forward(x + sublayer)
+    }
+
     /// [B, N, d] -> [B, N, d]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let d = x.dims()[2];
         let mean = x.clone().mean_dim(self.dim);
         let centred = x - mean;
         let var = centred.clone().square().mean_dim(self.dim);
-        let normed = centred / (var + 1e-5).sqrt();
+        let normed = centred / (var + NORM_EPS as f64).sqrt();
         normed * self.gamma.val().reshape([1, 1, d]) + self.beta.val().reshape([1, 1, d])
     }
 }
@@ -232,7 +246,7 @@ impl ClusterAwareEncoderLayer {
                 + linear(to_pickup, partner.clone()) * masks.pickup_rows.clone()
                 + linear(to_delivery, partner) * masks.delivery_rows.clone();
         }
-        let x = self.norm1.forward(h + linear(&self.combine, fused));
-        self.norm2.forward(x.clone() + self.ff.forward(x))
+        let x = self.norm1.add_forward(h, linear(&self.combine, fused));
+        self.norm2.add_forward(x.clone(), self.ff.forward(x))
     }
 }

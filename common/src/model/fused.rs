@@ -19,8 +19,8 @@
 //!   `dx_j = dz_j C (1 - tanh^2 x_j)` when clipped.
 //!
 //! * the pointer decoders' policy over each query's feasible nodes (see
-//!   [`pointer`]), and the encoder's multi-head attention (see
-//!   [`attention`]), each its own extension trait.
+//!   [`pointer`]), the encoder's multi-head attention (see [`attention`])
+//!   and its add & instance norm (see [`norm`]), each its own extension trait.
 //!
 //! * the (batched) matrix product (see [`FusedOps::matmul`]), for the linear
 //!   layers and the attentions ([`super::dense`]): burn-flex's own zeroes and
@@ -181,6 +181,9 @@ pub mod pointer;
 
 /// Multi-head attention on the projections' own layout, forward and backward.
 pub mod attention;
+
+/// The encoder's add & instance norm, forward and backward.
+pub mod norm;
 
 impl FusedOps for Flex {
     fn masked_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>) -> FloatTensor<Self> {
