@@ -433,3 +433,56 @@ fn the_fused_add_and_instance_norm_matches_the_composed_one_in_values_and_all_fo
         );
     }
 }
+
+#[test]
+fn the_joint_self_attention_matches_the_composed_branches_summed_in_values_and_gradient() {
+    use common::model::attention::{merge_heads, split_heads};
+    let mut rng = Pcg64::seed(33);
+    // (batch, nodes, heads, d, branches): the encoder's global and intra-cluster
+    // branches at pdp10, the global one alone, and another head shape.
+    for (batch, n, heads, d, nb) in [(3, 11, 8, 128, 2), (2, 7, 8, 128, 1), (2, 5, 4, 32, 2)] {
+        let dk = d / heads;
+        let width = 3 * d * nb;
+        let xs = random([1, batch, n, width], 1.0, &mut rng);
+        let ws = random([1, batch, n, d], 1.0, &mut rng);
+        // Branch 0 all keys, branch 1 a mask with a key allowed in every row.
+        let mut masks = vec![1.0; n * n];
+        masks.extend(mask([1, 1, n, n], &mut rng));
+        masks.truncate(nb * n * n);
+        let run = |fused_op: bool| {
+            let dev = device();
+            let qkv = Tensor::<3>::from_data(TensorData::new(xs.clone(), [batch, n, width]), &dev).require_grad();
+            let allowed = Tensor::<3>::from_data(TensorData::new(masks.clone(), [nb, n, n]), &dev);
+            let out = if fused_op {
+                fused::attention::joint_self_attention(qkv.clone(), allowed, heads)
+            } else {
+                let block = |j: usize| split_heads(qkv.clone().slice([0..batch, 0..n, j * d..(j + 1) * d]), heads);
+                (0..nb)
+                    .map(|b| {
+                        let (q, k, v) = (block(3 * b), block(3 * b + 1), block(3 * b + 2));
+                        let scores = q.matmul(k.swap_dims(2, 3)).div_scalar((dk as f64).sqrt());
+                        let a = allowed.clone().narrow(0, b, 1).reshape([1, 1, n, n]);
+                        merge_heads(composed::masked_softmax(scores, a, 3).matmul(v))
+                    })
+                    .reduce(|x, y| x + y)
+                    .expect("a branch")
+            };
+            let w = Tensor::<3>::from_data(TensorData::new(ws.clone(), [batch, n, d]), &dev);
+            let grads = (out.clone() * w).sum().backward();
+            (values(out), values(qkv.grad(&grads).expect("a gradient")))
+        };
+        let ((out, grad), (out0, grad0)) = (run(true), run(false));
+        let case = format!("B {batch}, N {n}, heads {heads}, d {d}, branches {nb}");
+        assert_close(&out, &out0, 1e-5, &format!("output ({case})"));
+        assert_close(&grad, &grad0, 1e-4, &format!("gradient of qkv ({case})"));
+        for (j, block) in ["q", "k", "v"].iter().cycle().take(3 * nb).enumerate() {
+            let live = grad
+                .chunks_exact(d)
+                .skip(j)
+                .step_by(3 * nb)
+                .flatten()
+                .any(|&x| x != 0.0);
+            assert!(live, "{block} of branch {}: a live gradient ({case})", j / 3);
+        }
+    }
+}

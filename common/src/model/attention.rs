@@ -31,6 +31,11 @@ impl QkvProjection {
         }
     }
 
+    /// The three weights [d, d], in the order q, k, v.
+    pub fn weights(&self) -> [Tensor<2>; 3] {
+        [&self.wq, &self.wk, &self.wv].map(|l| l.weight.val())
+    }
+
     /// Attention of `queries` [B, Q, d] over `keys_values` [B, K, d] with an
     /// optional additive `bias` broadcastable to [B, heads, Q, K].
     /// Returns the heads concatenated, [B, Q, d] (before any output projection).

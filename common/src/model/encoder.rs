@@ -146,6 +146,9 @@ pub struct EncoderMasks {
     /// [1, N, 1] pickup rows and delivery rows.
     pub pickup_rows: Tensor<3>,
     pub delivery_rows: Tensor<3>,
+    /// [2, N, N]: the global branch's mask (all 1) and `cluster`'s, for the
+    /// joint self-attention of the layer's branches.
+    pub joint: Tensor<3>,
 }
 
 impl EncoderMasks {
@@ -171,8 +174,13 @@ impl EncoderMasks {
             (bias(&|i, j| !is_d(i) || is_p(j)), rows(&is_d)),
         ];
         let partner: Vec<i64> = (0..m).map(|i| if is_p(i) { i + n } else if is_d(i) { i - n } else { i } as i64).collect();
+        let cluster = bias(&|i, j| role(i) == role(j));
         EncoderMasks {
-            cluster: bias(&|i, j| role(i) == role(j)),
+            joint: Tensor::cat(
+                vec![Tensor::ones([1, m, m], device), cluster.clone().reshape([1, m, m])],
+                0,
+            ),
+            cluster,
             heter,
             partner: Tensor::<1, Int>::from_data(TensorData::new(partner, [m]), device),
             pickup_rows: rows(&is_p),
@@ -233,10 +241,16 @@ impl ClusterAwareEncoderLayer {
 
     /// [B, N, d] -> [B, N, d]
     pub fn forward(&self, h: Tensor<3>, masks: &EncoderMasks) -> Tensor<3> {
-        let mut fused = self.global.attend(h.clone(), h.clone(), self.n_heads, None);
-        if let Some(cluster) = &self.cluster {
-            fused = fused + cluster.attend(h.clone(), h.clone(), self.n_heads, Some(masks.cluster.clone()));
-        }
+        let mut fused = match self.joint_self_attention(&h, masks) {
+            Some(joint) => joint,
+            None => {
+                let mut fused = self.global.attend(h.clone(), h.clone(), self.n_heads, None);
+                if let Some(cluster) = &self.cluster {
+                    fused = fused + cluster.attend(h.clone(), h.clone(), self.n_heads, Some(masks.cluster.clone()));
+                }
+                fused
+            }
+        };
         for (branch, (bias, rows)) in self.heter.iter().zip(&masks.heter) {
             fused = fused + branch.attend(h.clone(), h.clone(), self.n_heads, Some(bias.clone())) * rows.clone();
         }
@@ -248,5 +262,45 @@ impl ClusterAwareEncoderLayer {
         }
         let x = self.norm1.add_forward(h, linear(&self.combine, fused));
         self.norm2.add_forward(x.clone(), self.ff.forward(x))
+    }
+
+    /// H_G (+ H_C) as one product of H by all the branches' Q/K/V weights
+    /// side by side, [d, 3 d nb], and one fused attention over its column
+    /// blocks ([`super::fused::attention::joint_self_attention`]): on flex,
+    /// for the global and intra-cluster branches (not Heter-AM's), in the
+    /// learner up to `FUSED_BACKWARD_MAX_KEYS` nodes. `None` where the
+    /// branches run one by one: beyond those nodes (the fused attention's
+    /// backward loses there), and without autodiff, where interleaved
+    /// `learner bench --what greedy` runs had it 1-2 % slower at pdp10 and
+    /// pdp80 (2026-12-18), the learner's train pdp10 5 % faster.
+    fn joint_self_attention(&self, h: &Tensor<3>, masks: &EncoderMasks) -> Option<Tensor<3>> {
+        #[cfg(feature = "flex")]
+        {
+            use super::attention::FUSED_BACKWARD_MAX_KEYS;
+            let [b, n, d] = h.dims();
+            let branches: Vec<&QkvProjection> = std::iter::once(&self.global).chain(&self.cluster).collect();
+            let weights: Vec<Tensor<2>> = branches.iter().flat_map(|p| p.weights()).collect();
+            let tracked = h.is_tracked() || weights.iter().any(|w| w.is_tracked());
+            let fits = self.heter.is_empty()
+                && super::fused::available(&h.device())
+                && d.is_multiple_of(self.n_heads)
+                && super::fused::attention::supported(self.n_heads, d / self.n_heads)
+                && tracked
+                && n <= FUSED_BACKWARD_MAX_KEYS;
+            if fits {
+                let nb = branches.len();
+                let qkv = super::fused::matmul(h.clone().reshape([b * n, d]), Tensor::cat(weights, 1));
+                let allowed = masks.joint.clone().narrow(0, 0, nb);
+                let out = super::fused::attention::joint_self_attention(
+                    qkv.reshape([b, n, 3 * d * nb]),
+                    allowed,
+                    self.n_heads,
+                );
+                return Some(out);
+            }
+        }
+        #[cfg(not(feature = "flex"))]
+        let _ = (h, masks);
+        None
     }
 }

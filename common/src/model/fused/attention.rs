@@ -34,6 +34,7 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::Tensor;
+use kernels::Rows;
 
 #[backend_extension(Flex, Autodiff)]
 pub trait AttentionOps: Backend {
@@ -48,6 +49,19 @@ pub trait AttentionOps: Backend {
         allowed: FloatTensor<Self>,
         heads: usize,
     ) -> FloatTensor<Self>;
+
+    /// Self-attention branches on one joint projection, their outputs
+    /// summed: `qkv` [B, N, 3 d nb] holds branch b's queries, keys and
+    /// values in its columns 3 d b .. 3 d (b + 1), in that order, and
+    /// `allowed` [nb, N, N] its mask (1 / 0, every instance and head).
+    /// Returns [B, N, d]: the encoder's H_G + H_C before the combining
+    /// projection. Why one operation: the branches' six projections of the
+    /// same H become one product 768 wide instead of six 128 wide (one
+    /// thread, 352 rows, a learner's pdp10 chunk: 59.0 against 52.6 GFLOP/s),
+    /// and backward one gradient for it instead of six to sum. Measured:
+    /// interleaved `learner bench --what train --problem pdp10`, 1.03 times
+    /// the separate branches' speed (2026-12-18).
+    fn joint_self_attention(qkv: FloatTensor<Self>, allowed: FloatTensor<Self>, heads: usize) -> FloatTensor<Self>;
 }
 
 /// Whether the kernels run `heads` heads of `dk` columns (4 or 8 of 8, 16 or 32).
@@ -62,6 +76,15 @@ pub fn attention(q: Tensor<3>, k: Tensor<3>, v: Tensor<3>, allowed: Tensor<2>, h
         q.into_dispatch(),
         k.into_dispatch(),
         v.into_dispatch(),
+        allowed.into_dispatch(),
+        heads,
+    ))
+}
+
+/// [`AttentionOps::joint_self_attention`] on tensors (flex only; shapes [`supported`] accepts).
+pub fn joint_self_attention(qkv: Tensor<3>, allowed: Tensor<3>, heads: usize) -> Tensor<3> {
+    Tensor::from_dispatch(<Dispatch as AttentionOps>::joint_self_attention(
+        qkv.into_dispatch(),
         allowed.into_dispatch(),
         heads,
     ))
@@ -114,7 +137,12 @@ impl Inputs {
             values(&self.v).1,
             values(&self.allowed).1,
         );
-        let (out, w) = kernels::forward(&q, &k, &v, &a, dims, keep);
+        let mut out = vec![0f32; dims.batch * dims.queries * dims.d];
+        let rows = |x| Rows {
+            data: x,
+            stride: dims.d,
+        };
+        let w = kernels::forward(rows(&q), rows(&k), rows(&v), &a, dims, keep, &mut out);
         (tensor(out, &[dims.batch, dims.queries, dims.d]), w)
     }
 
@@ -129,6 +157,96 @@ impl Inputs {
             tensor(dk, &kv),
             tensor(dv, &kv),
         ]
+    }
+}
+
+/// The joint operation's inputs as flex tensors, kept for the backward pass.
+#[derive(Clone, Debug)]
+struct JointInputs {
+    qkv: FloatTensor<Flex>,
+    allowed: FloatTensor<Flex>,
+    heads: usize,
+}
+
+impl JointInputs {
+    /// The kernels' sizes (the same for every branch) and the number of branches.
+    fn dims(&self) -> (kernels::Dims, usize) {
+        let (x, a) = (self.qkv.shape(), self.allowed.shape());
+        let (&[batch, nodes, width], &[branches, rows, keys]) = (&x[..], &a[..]) else {
+            panic!("joint_self_attention: qkv is [B, N, 3 d nb] and allowed [nb, N, N], not {x:?} and {a:?}")
+        };
+        assert!(
+            branches > 0 && rows == nodes && keys == nodes && width.is_multiple_of(3 * branches),
+            "joint_self_attention: qkv {x:?} is not [B, N, 3 d nb] for allowed {a:?} [nb, N, N]"
+        );
+        let d = width / (3 * branches);
+        assert!(
+            self.heads > 0 && d.is_multiple_of(self.heads) && supported(self.heads, d / self.heads),
+            "joint_self_attention: {} heads of d = {d} (4 or 8 heads of 8, 16 or 32 columns only)",
+            self.heads
+        );
+        let dims = kernels::Dims {
+            batch,
+            queries: nodes,
+            keys: nodes,
+            d,
+            heads: self.heads,
+            mask_rows: nodes,
+        };
+        (dims, branches)
+    }
+
+    /// Branch b's queries, keys and values: column blocks of the joint
+    /// projection, read in place by the forward kernel.
+    fn branch(qkv: &[f32], dims: kernels::Dims, branches: usize, b: usize) -> [Rows<'_>; 3] {
+        let stride = 3 * dims.d * branches;
+        [0, 1, 2].map(|j| Rows {
+            data: &qkv[(3 * b + j) * dims.d..],
+            stride,
+        })
+    }
+
+    /// The branches' summed output [B, N, d] and, with `keep`, each branch's weights.
+    fn forward(&self, keep: bool) -> (FloatTensor<Flex>, Vec<Vec<f32>>) {
+        let (dims, branches) = self.dims();
+        let (qkv, allowed) = (values(&self.qkv).1, values(&self.allowed).1);
+        let mut out = vec![0f32; dims.batch * dims.queries * dims.d];
+        let w = allowed
+            .chunks_exact(dims.queries * dims.keys)
+            .enumerate()
+            .map(|(b, mask)| {
+                let [q, k, v] = Self::branch(&qkv, dims, branches, b);
+                kernels::forward(q, k, v, mask, dims, keep, &mut out)
+            })
+            .collect();
+        (tensor(out, &[dims.batch, dims.queries, dims.d]), w)
+    }
+
+    /// The joint projection's gradient [B, N, 3 d nb] from the output's `grad`.
+    fn backward(&self, w: &[Vec<f32>], grad: &FloatTensor<Flex>) -> FloatTensor<Flex> {
+        let (dims, branches) = self.dims();
+        let (qkv, g) = (values(&self.qkv).1, values(grad).1);
+        let stride = 3 * dims.d * branches;
+        let mut dqkv = vec![0f32; dims.batch * dims.queries * stride];
+        for (b, w) in w.iter().enumerate() {
+            // The backward kernel reads contiguous [B N, d] blocks: read in
+            // place through the stride, it ran 1.4 times slower (`cargo bench
+            // -p common --bench attention`, 11 nodes). It writes [B N, d]
+            // gradients, each then put in its column block.
+            let [q, k, v] = [0, 1, 2].map(|j| {
+                let mut block = Vec::with_capacity(qkv.len() / (3 * branches));
+                for row in qkv.chunks_exact(stride) {
+                    block.extend_from_slice(&row[(3 * b + j) * dims.d..][..dims.d]);
+                }
+                block
+            });
+            for (j, part) in kernels::backward(&q, &k, &v, w, &g, dims).iter().enumerate() {
+                for (row, part) in dqkv.chunks_exact_mut(stride).zip(part.chunks_exact(dims.d)) {
+                    row[(3 * b + j) * dims.d..][..dims.d].copy_from_slice(part);
+                }
+            }
+        }
+        tensor(dqkv, &[dims.batch, dims.queries, stride])
     }
 }
 
@@ -150,9 +268,13 @@ impl AttentionOps for Flex {
         .forward(false)
         .0
     }
+
+    fn joint_self_attention(qkv: FloatTensor<Self>, allowed: FloatTensor<Self>, heads: usize) -> FloatTensor<Self> {
+        JointInputs { qkv, allowed, heads }.forward(false).0
+    }
 }
 
-/// Autodiff: q, k and v have gradients; the mask is a constant.
+/// Autodiff: q, k and v (or the joint projection) have gradients; the masks are constants.
 impl<C: CheckpointStrategy> AttentionOps for Autodiff<Flex, C> {
     fn attention(
         q: FloatTensor<Self>,
@@ -189,6 +311,38 @@ impl<C: CheckpointStrategy> AttentionOps for Autodiff<Flex, C> {
             heads,
         };
         match AttentionBackward.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let (out, w) = inputs.forward(true);
+                prep.finish((inputs, w), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(inputs.forward(false).0),
+        }
+    }
+
+    fn joint_self_attention(qkv: FloatTensor<Self>, allowed: FloatTensor<Self>, heads: usize) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct JointBackward;
+
+        impl Backward<Flex, 1> for JointBackward {
+            /// The inputs and each branch's attention weights.
+            type State = (JointInputs, Vec<Vec<f32>>);
+
+            fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+                let grad = grads.consume::<Flex>(&ops.node);
+                let (inputs, w) = ops.state;
+                if let [Some(parent)] = ops.parents {
+                    grads.register::<Flex>(parent.id, inputs.backward(&w, &grad));
+                }
+            }
+        }
+
+        let node = qkv.node();
+        let inputs = JointInputs {
+            qkv: qkv.into_primitive(),
+            allowed: allowed.into_primitive(),
+            heads,
+        };
+        match JointBackward.prepare::<C>([node]).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
                 let (out, w) = inputs.forward(true);
                 prep.finish((inputs, w), out)

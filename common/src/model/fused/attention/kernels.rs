@@ -2,8 +2,9 @@
 //! heads together, compiled for the baseline CPU and for AVX2 with FMA
 //! (picked at run time).
 //!
-//! Layouts: q [B, S, d], k and v [B, T, d] (head h is columns h dk..(h+1) dk),
-//! the weights w [B, S, T, heads] (node-major: a key's heads side by side).
+//! Layouts: q [B, S, d], k and v [B, T, d] (head h is columns h dk..(h+1) dk;
+//! the forward pass reads rows at a [`Rows`] stride, so they may be column
+//! blocks of one projection; backward reads them contiguous), the weights w [B, S, T, heads] (node-major: a key's heads side by side).
 //! For a query s and key t, the heads' scores are one [`head_dots`] of the
 //! two d-rows (8 heads of 16: multiply-adds, then one transposing tree of
 //! horizontal adds); the softmax over t runs for all heads at once, a key's
@@ -67,6 +68,23 @@ pub fn supported(heads: usize, dk: usize) -> bool {
     by_shape!(heads, dk, compiled(), false)
 }
 
+/// A [rows, d] operand of the forward pass (the heads side by side in
+/// each row) inside a slice: row r is `data[r stride..][..d]`. The stride
+/// is d for a tensor of its own, more for one of several projections side
+/// by side (the encoder's joint Q/K/V projection of its branches).
+#[derive(Clone, Copy, Debug)]
+pub struct Rows<'a> {
+    pub data: &'a [f32],
+    pub stride: usize,
+}
+
+impl<'a> Rows<'a> {
+    #[inline(always)]
+    fn row(&self, r: usize, d: usize) -> &'a [f32] {
+        &self.data[r * self.stride..][..d]
+    }
+}
+
 /// `y[h dk + c] += a[h] x[h dk + c]`: each head's slice of row x scaled by its own factor.
 #[inline(always)]
 fn heads_axpy<const DK: usize>(a: &[f32], x: &[f32], y: &mut [f32]) {
@@ -118,15 +136,15 @@ fn softmax_over_keys<const H: usize>(scores: &mut [f32], allowed: &[f32]) {
     }
 }
 
-/// The output [B, S, d] and, with `keep`, the weights [B, S, T, heads]
-/// (for the backward pass; without it, empty: rollouts and evaluation need
-/// only one query's weights at a time).
-pub fn forward(q: &[f32], k: &[f32], v: &[f32], allowed: &[f32], dims: Dims, keep: bool) -> (Vec<f32>, Vec<f32>) {
+/// The output added to `out` [B, S, d] and, with `keep`, the weights
+/// returned [B, S, T, heads] (for the backward pass; without it, empty:
+/// rollouts and evaluation need only one query's weights at a time).
+pub fn forward(q: Rows, k: Rows, v: Rows, allowed: &[f32], dims: Dims, keep: bool, out: &mut [f32]) -> Vec<f32> {
     let (avx2, dk) = (has_avx2_fma(), dims.d / dims.heads);
     by_shape!(
         dims.heads,
         dk,
-        forward_dk(q, k, v, allowed, dims, keep, avx2),
+        forward_dk(q, k, v, allowed, dims, keep, out, avx2),
         panic!(
             "attention kernels for {} heads of {dk} columns: see `supported`",
             dims.heads
@@ -135,15 +153,17 @@ pub fn forward(q: &[f32], k: &[f32], v: &[f32], allowed: &[f32], dims: Dims, kee
 }
 
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[allow(clippy::too_many_arguments)]
 fn forward_dk<const H: usize, const DK: usize>(
-    q: &[f32],
-    k: &[f32],
-    v: &[f32],
+    q: Rows,
+    k: Rows,
+    v: Rows,
     allowed: &[f32],
     dims: Dims,
     keep: bool,
+    out: &mut [f32],
     avx2: bool,
-) -> (Vec<f32>, Vec<f32>) {
+) -> Vec<f32> {
     let Dims {
         batch,
         queries,
@@ -153,30 +173,29 @@ fn forward_dk<const H: usize, const DK: usize>(
     } = dims;
     let heads = H;
     let scale = 1.0 / (DK as f32).sqrt();
-    let mut out = vec![0f32; batch * queries * d];
+    assert_eq!(out.len(), batch * queries * d, "attention: out is [B, S, d]");
     let mut w = vec![0f32; if keep { batch * queries } else { 1 } * keys * heads];
     for b in 0..batch {
-        let (kb, vb) = (&k[b * keys * d..][..keys * d], &v[b * keys * d..][..keys * d]);
         for s in 0..queries {
-            let qs = &q[(b * queries + s) * d..][..d];
+            let qs = q.row(b * queries + s, d);
             let at = if keep { (b * queries + s) * keys * heads } else { 0 };
             let ws = &mut w[at..][..keys * heads];
-            for (kt, wt) in kb.chunks_exact(d).zip(ws.chunks_exact_mut(heads)) {
-                head_dots(qs, kt, heads, DK, avx2, wt);
+            for (t, wt) in ws.chunks_exact_mut(heads).enumerate() {
+                head_dots(qs, k.row(b * keys + t, d), heads, DK, avx2, wt);
             }
             ws.iter_mut().for_each(|x| *x *= scale);
             softmax_over_keys::<H>(ws, dims.mask_row(allowed, s));
             let os = &mut out[(b * queries + s) * d..][..d];
             // Masked keys weigh exactly 0: summed anyway, with no branch.
-            for (vt, wt) in vb.chunks_exact(d).zip(ws.chunks_exact(heads)) {
-                heads_axpy::<DK>(wt, vt, os);
+            for (t, wt) in ws.chunks_exact(heads).enumerate() {
+                heads_axpy::<DK>(wt, v.row(b * keys + t, d), os);
             }
         }
     }
     if !keep {
         w.clear();
     }
-    (out, w)
+    w
 }
 
 /// The gradients [dq, dk, dv] from the output's gradient `g` [B, S, d].
