@@ -197,7 +197,7 @@ impl JointInputs {
     }
 
     /// Branch b's queries, keys and values: column blocks of the joint
-    /// projection, read in place by the forward kernel.
+    /// projection, which the forward kernel reads in place.
     fn branch(qkv: &[f32], dims: kernels::Dims, branches: usize, b: usize) -> [Rows<'_>; 3] {
         let stride = 3 * dims.d * branches;
         [0, 1, 2].map(|j| Rows {
@@ -226,27 +226,32 @@ impl JointInputs {
     fn backward(&self, w: &[Vec<f32>], grad: &FloatTensor<Flex>) -> FloatTensor<Flex> {
         let (dims, branches) = self.dims();
         let (qkv, g) = (values(&self.qkv).1, values(grad).1);
+        // The backward kernel reads contiguous [B N, d] blocks: given the
+        // column blocks in place (through the stride), it ran 1.2-1.4 times
+        // slower (`cargo bench -p common --bench attention`, 11 nodes). It
+        // writes every branch's [dq, dk, dv], each [B N, d], then laid side
+        // by side row by row.
         let stride = 3 * dims.d * branches;
-        let mut dqkv = vec![0f32; dims.batch * dims.queries * stride];
-        for (b, w) in w.iter().enumerate() {
-            // The backward kernel reads contiguous [B N, d] blocks: read in
-            // place through the stride, it ran 1.4 times slower (`cargo bench
-            // -p common --bench attention`, 11 nodes). It writes [B N, d]
-            // gradients, each then put in its column block.
-            let [q, k, v] = [0, 1, 2].map(|j| {
-                let mut block = Vec::with_capacity(qkv.len() / (3 * branches));
-                for row in qkv.chunks_exact(stride) {
-                    block.extend_from_slice(&row[(3 * b + j) * dims.d..][..dims.d]);
-                }
-                block
-            });
-            for (j, part) in kernels::backward(&q, &k, &v, w, &g, dims).iter().enumerate() {
-                for (row, part) in dqkv.chunks_exact_mut(stride).zip(part.chunks_exact(dims.d)) {
-                    row[(3 * b + j) * dims.d..][..dims.d].copy_from_slice(part);
-                }
+        let parts: Vec<[Vec<f32>; 3]> = (0..branches)
+            .map(|b| {
+                let [q, k, v] = [0, 1, 2].map(|j| {
+                    let mut block = Vec::with_capacity(qkv.len() / (3 * branches));
+                    for row in qkv.chunks_exact(stride) {
+                        block.extend_from_slice(&row[(3 * b + j) * dims.d..][..dims.d]);
+                    }
+                    block
+                });
+                kernels::backward(&q, &k, &v, &w[b], &g, dims)
+            })
+            .collect();
+        let rows = dims.batch * dims.queries;
+        let mut dqkv = Vec::with_capacity(rows * 3 * dims.d * branches);
+        for r in 0..rows {
+            for part in parts.iter().flatten() {
+                dqkv.extend_from_slice(&part[r * dims.d..][..dims.d]);
             }
         }
-        tensor(dqkv, &[dims.batch, dims.queries, stride])
+        tensor(dqkv, &[dims.batch, dims.queries, 3 * dims.d * branches])
     }
 }
 
