@@ -6,7 +6,10 @@
 //! the same shapes with PyTorch (MKL) on one thread, so the two say whether
 //! the kernels or the arithmetic decide a side-by-side speed ratio.
 //!
-//! Shapes [M, K] x [K, N]: M = 550 rows is a slice of 50 pdp10 instances
+//! Shapes [M, K] x [K, N]: M = 352 rows is a learner's chunk of 32 pdp10
+//! instances, where one Q/K/V projection (128 x 128) and the joint one of
+//! both attention branches (128 x 768, and 768 x 128 in its backward) run;
+//! M = 550 rows is a slice of 50 pdp10 instances
 //! (what one thread encodes of greedy's batch of 100), 2100 one of pdp20's,
 //! 5184 the learner's pdp80 chunk; K x N are the Q/K/V and output
 //! projections (128 x 128), the feed-forward's (128 x 512, 512 x 128).
@@ -21,7 +24,10 @@ use burn::tensor::{Device, Distribution, Tensor};
 use common::model::dense::matmul;
 use std::time::Instant;
 
-const SHAPES: [(usize, usize, usize); 6] = [
+const SHAPES: [(usize, usize, usize); 9] = [
+    (352, 128, 128),
+    (352, 128, 768),
+    (352, 768, 128),
     (550, 128, 128),
     (550, 128, 512),
     (550, 512, 128),

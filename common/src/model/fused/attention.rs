@@ -56,11 +56,15 @@ pub trait AttentionOps: Backend {
     /// `allowed` [nb, N, N] its mask (1 / 0, every instance and head).
     /// Returns [B, N, d]: the encoder's H_G + H_C before the combining
     /// projection. Why one operation: the branches' six projections of the
-    /// same H become one product 768 wide instead of six 128 wide (one
-    /// thread, 352 rows, a learner's pdp10 chunk: 59.0 against 52.6 GFLOP/s),
-    /// and backward one gradient for it instead of six to sum. Measured:
-    /// interleaved `learner bench --what train --problem pdp10`, 1.03 times
-    /// the separate branches' speed (2026-12-18).
+    /// same H become one product 768 wide instead of six 128 wide, and
+    /// backward takes one gradient for it (one product for dH, 768 deep)
+    /// instead of six for autodiff to sum. The wide product alone is not
+    /// faster in every phase of this machine (one thread, 352 rows, a
+    /// learner's pdp10 chunk, `cargo bench -p common --bench gemm`: 85.8
+    /// against 86.6 GFLOP/s in a fast phase, 59.0 against 52.6 in a slow
+    /// one); the learner step is: interleaved `learner bench --what train
+    /// --problem pdp10`, 1.03 times the separate branches' rate, 1.04 more
+    /// with the gradient laid out row by row (2026-12-18).
     fn joint_self_attention(qkv: FloatTensor<Self>, allowed: FloatTensor<Self>, heads: usize) -> FloatTensor<Self>;
 }
 
