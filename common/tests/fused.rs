@@ -486,3 +486,36 @@ fn the_joint_self_attention_matches_the_composed_branches_summed_in_values_and_g
         }
     }
 }
+
+#[test]
+fn the_fused_bias_relu_matches_burns_add_and_relu_in_values_and_both_gradients() {
+    let mut rng = Pcg64::seed(41);
+    let (rows, n) = (13, 20);
+    let zs = random([1, 1, rows, n], 1.0, &mut rng);
+    let bs = random([1, 1, 1, n], 0.5, &mut rng);
+    let ws = random([1, 1, rows, n], 1.0, &mut rng);
+    let run = |fused_op: bool| {
+        let dev = device();
+        let z = Tensor::<2>::from_data(TensorData::new(zs.clone(), [rows, n]), &dev).require_grad();
+        let b = Tensor::<1>::from_data(TensorData::new(bs.clone(), [n]), &dev).require_grad();
+        let out = if fused_op {
+            fused::bias_relu::bias_relu(z.clone(), b.clone())
+        } else {
+            burn::tensor::activation::relu(z.clone() + b.clone().reshape([1, n]))
+        };
+        let w = Tensor::<2>::from_data(TensorData::new(ws.clone(), [rows, n]), &dev);
+        let grads = (out.clone() * w).sum().backward();
+        let gz = values(z.grad(&grads).expect("z's gradient"));
+        let gb = values(b.grad(&grads).expect("the bias's gradient"));
+        (values(out), gz, gb)
+    };
+    let ((out, gz, gb), (out0, gz0, gb0)) = (run(true), run(false));
+    assert_close(&out, &out0, 1e-6, "output");
+    assert_close(&gz, &gz0, 1e-6, "gradient of z");
+    assert_close(&gb, &gb0, 1e-5, "gradient of the bias");
+    assert!(
+        out.contains(&0.0) && out.iter().any(|&x| x > 0.0),
+        "both sides of the ReLU"
+    );
+    assert!(gb.iter().any(|&x| x != 0.0), "a live bias gradient");
+}

@@ -26,6 +26,16 @@ impl FeedForward {
 
     /// [B, S, d] -> [B, S, d]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        #[cfg(feature = "flex")]
+        if let (true, Some(bias)) = (super::fused::available(&x.device()), &self.w1.bias) {
+            // The hidden layer's bias and ReLU as one operation (super::fused::bias_relu).
+            let [b, s, d] = x.dims();
+            let w = self.w1.weight.val();
+            let d_ff = w.dims()[1];
+            let z = super::fused::matmul(x.reshape([b * s, d]), w);
+            let hidden = super::fused::bias_relu::bias_relu(z, bias.val());
+            return linear(&self.w2, hidden.reshape([b, s, d_ff]));
+        }
         linear(&self.w2, relu(linear(&self.w1, x)))
     }
 }

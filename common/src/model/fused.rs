@@ -185,6 +185,9 @@ pub mod attention;
 /// The encoder's add & instance norm, forward and backward.
 pub mod norm;
 
+/// The feed-forward's `relu(z + b)`, forward and backward.
+pub mod bias_relu;
+
 impl FusedOps for Flex {
     fn masked_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>) -> FloatTensor<Self> {
         let ((dims, mut y), (adims, a)) = (owned(x), values(&allowed));
