@@ -282,7 +282,8 @@ impl ClusterAwareEncoderLayer {
     /// branches run one by one: beyond those nodes (the fused attention's
     /// backward loses there), and without autodiff, where interleaved
     /// `learner bench --what greedy` runs had it 1-2 % slower at pdp10 and
-    /// pdp80 (2026-12-18), the learner's train pdp10 5 % faster.
+    /// pdp80 (2026-12-18), where the learner's train pdp10 gained 1.03 and
+    /// then 1.04 times (see `AttentionOps::joint_self_attention`).
     fn joint_self_attention(&self, h: &Tensor<3>, masks: &EncoderMasks) -> Option<Tensor<3>> {
         #[cfg(feature = "flex")]
         {

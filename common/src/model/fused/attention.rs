@@ -94,6 +94,14 @@ pub fn joint_self_attention(qkv: Tensor<3>, allowed: Tensor<3>, heads: usize) ->
     ))
 }
 
+/// Panics, naming `op`, unless the kernels run `heads` heads of d = `d` columns.
+fn check_heads(op: &str, heads: usize, d: usize) {
+    assert!(
+        heads > 0 && d.is_multiple_of(heads) && supported(heads, d / heads),
+        "{op}: {heads} heads of d = {d} (4 or 8 heads of 8, 16 or 32 columns only)"
+    );
+}
+
 /// The operation's inputs as flex tensors, kept for the backward pass.
 #[derive(Clone, Debug)]
 struct Inputs {
@@ -117,11 +125,7 @@ impl Inputs {
             a[..] == [queries, keys] || a[..] == [1, keys],
             "attention: allowed is [S, T] or [1, T], not {a:?} (S {queries}, T {keys})"
         );
-        assert!(
-            self.heads > 0 && d.is_multiple_of(self.heads) && supported(self.heads, d / self.heads),
-            "attention: {} heads of d = {d} (4 or 8 heads of 8, 16 or 32 columns only)",
-            self.heads
-        );
+        check_heads("attention", self.heads, d);
         kernels::Dims {
             batch,
             queries,
@@ -184,11 +188,7 @@ impl JointInputs {
             "joint_self_attention: qkv {x:?} is not [B, N, 3 d nb] for allowed {a:?} [nb, N, N]"
         );
         let d = width / (3 * branches);
-        assert!(
-            self.heads > 0 && d.is_multiple_of(self.heads) && supported(self.heads, d / self.heads),
-            "joint_self_attention: {} heads of d = {d} (4 or 8 heads of 8, 16 or 32 columns only)",
-            self.heads
-        );
+        check_heads("joint_self_attention", self.heads, d);
         let dims = kernels::Dims {
             batch,
             queries: nodes,
@@ -235,20 +235,13 @@ impl JointInputs {
         // slower (`cargo bench -p common --bench attention`, 11 nodes). It
         // writes every branch's [dq, dk, dv], each [B N, d], then laid side
         // by side row by row.
-        let stride = 3 * dims.d * branches;
+        let rows = dims.batch * dims.queries;
         let parts: Vec<[Vec<f32>; 3]> = (0..branches)
             .map(|b| {
-                let [q, k, v] = [0, 1, 2].map(|j| {
-                    let mut block = Vec::with_capacity(qkv.len() / (3 * branches));
-                    for row in qkv.chunks_exact(stride) {
-                        block.extend_from_slice(&row[(3 * b + j) * dims.d..][..dims.d]);
-                    }
-                    block
-                });
+                let [q, k, v] = Self::branch(&qkv, dims, branches, b).map(|x| x.contiguous(rows, dims.d));
                 kernels::backward(&q, &k, &v, &w[b], &g, dims)
             })
             .collect();
-        let rows = dims.batch * dims.queries;
         let mut dqkv = Vec::with_capacity(rows * 3 * dims.d * branches);
         for r in 0..rows {
             for part in parts.iter().flatten() {

@@ -83,6 +83,15 @@ impl<'a> Rows<'a> {
     fn row(&self, r: usize, d: usize) -> &'a [f32] {
         &self.data[r * self.stride..][..d]
     }
+
+    /// The first `rows` rows as one contiguous [rows, d] vector (what the backward pass reads).
+    pub fn contiguous(&self, rows: usize, d: usize) -> Vec<f32> {
+        let mut out = Vec::with_capacity(rows * d);
+        for r in 0..rows {
+            out.extend_from_slice(self.row(r, d));
+        }
+        out
+    }
 }
 
 /// `y[h dk + c] += a[h] x[h dk + c]`: each head's slice of row x scaled by its own factor.
