@@ -19,8 +19,9 @@
 //!   `dx_j = dz_j C (1 - tanh^2 x_j)` when clipped.
 //!
 //! * the pointer decoders' policy over each query's feasible nodes (see
-//!   [`pointer`]), the encoder's multi-head attention (see [`attention`])
-//!   and its add & instance norm (see [`norm`]), each its own extension trait.
+//!   [`pointer`]), the encoder's multi-head attention (see [`attention`]),
+//!   its add & instance norm (see [`norm`]) and its feed-forward's bias and
+//!   ReLU (see [`bias_relu`]), each its own extension trait.
 //!
 //! * the (batched) matrix product (see [`FusedOps::matmul`]), for the linear
 //!   layers and the attentions ([`super::dense`]): burn-flex's own zeroes and
