@@ -197,7 +197,8 @@ fn check_url(url: &str) -> Result<()> {
 }
 
 /// One worker: batch k under the weights held (k restarts at 0 with each
-/// new version, see [`common::actor`]), sent as soon as it is done.
+/// new version, see [`common::actor`]), of as many instances as the
+/// learner's credit covers, sent as soon as it is done.
 fn worker(link: &Link, w: u32, stop: &AtomicBool, batches: &AtomicU64, rollouts: &AtomicU64) {
     let mut held = None;
     let (mut k, mut sequence) = (0u64, 0u64);
@@ -217,7 +218,7 @@ fn worker(link: &Link, w: u32, stop: &AtomicBool, batches: &AtomicU64, rollouts:
             &snap.policy,
             snap.version,
             snap.class,
-            c.instances_per_batch as usize,
+            snap.instances,
             c.symmetries.max(1) as usize,
             c.seed,
             id,

@@ -153,7 +153,7 @@ fn main() {
         let mut t = Instant::now();
         for _ in 0..n {
             inbox.recv_timeout(Duration::from_secs(60)).expect("a batch");
-            hub.took();
+            hub.took(msg.instances.len(), 0);
             per_batch.push(t.elapsed().as_secs_f64() * 1e3);
             t = Instant::now();
         }

@@ -85,7 +85,8 @@ fn free_port() -> u16 {
 ///
 /// 1. A supervised local actor SIGKILLed twice: restarted each time.
 /// 2. A remote (gRPC) actor stalled with SIGSTOP: the learner trains on
-///    with the others; resumed with SIGCONT, the actor contributes again.
+///    with the others and writes off the credit the stalled actor holds
+///    (a `credit_expired` event); resumed with SIGCONT, it contributes again.
 /// 3. The learner SIGKILLed: the same command resumes from the last
 ///    checkpoint, at most one checkpoint interval is lost and said so, the
 ///    weights version continues from the checkpoint's, the remote actor
@@ -144,6 +145,15 @@ fn the_fault_suite_one_run_survives_every_fault_and_accounts_for_everything() {
     let (steps_then, frozen) = (metrics(dir.path()).len(), trained_from(&first_log, 5));
     wait_steps(dir.path(), steps_then + 8);
     assert_eq!(trained_from(&first_log, 5), frozen, "a stopped actor kept delivering");
+    // Its stream is still open, so it is granted credit it never uses: written off.
+    wait_until(
+        "the stopped actor's credit written off",
+        Duration::from_secs(60),
+        || {
+            common::runlog::read(&first_log)
+                .is_ok_and(|l| l.events.iter().any(|e| e.kind == "credit_expired" && e.actor_id == 5))
+        },
+    );
     signal(remote.child.id(), "-CONT");
     let resumed_with = trained_from(&first_log, 5);
     wait_until(

@@ -272,14 +272,10 @@ fn synchronous_training_matches_the_single_process_trainer() {
     let run = format!("t-sync-{}", std::process::id());
     let steps = 5;
     synchronous_run(dir.path(), &run, &[]);
-    // The actor starts one step's worth per version (link::Started): before,
-    // it began a batch of every version that the learner then dropped.
+    // The actor rolls out only on credit, one step's worth per version:
+    // without it, it began a batch of every version that the learner dropped.
     let s = summary(dir.path());
-    let per_batch = 16 * 5;
-    assert!(
-        u(&s, "dropped_stale") <= per_batch,
-        "more than one batch rolled out for nothing: {s}"
-    );
+    assert_eq!(u(&s, "dropped_stale"), 0, "a batch rolled out for nothing: {s}");
     let system: Vec<f64> = metrics(dir.path())
         .iter()
         .map(|r| r["loss"].as_f64().unwrap())

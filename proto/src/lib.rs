@@ -14,8 +14,9 @@ pub mod foxglove {
 
 /// Actors and learners refuse peers with another version, naming both.
 /// 2: `Weights.closed` notices, which an actor of version 1 would take for
-/// weights that fail their hash check.
-pub const PROTOCOL_VERSION: u32 = 2;
+/// weights that fail their hash check. 3: `Credit` in their place; an actor
+/// of version 2 would sample without it.
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The FileDescriptorSet of the schema (with its imports), the schema data
 /// MCAP's protobuf encoding asks for.

@@ -83,32 +83,45 @@ impl Learner for LearnerService {
                 self.max_actors
             ))
         })?;
-        let mut closed = self.hub.watch_closed();
-        closed.mark_unchanged();
+        // The stream is this actor's connection: its credit lives and dies with it.
+        let (actor, incarnation) = (r.actor_id, r.incarnation);
+        self.hub.join(actor, incarnation, r.workers);
+        let member = Member {
+            hub: self.hub.clone(),
+            actor,
+            incarnation,
+        };
+        let mut credits = self.hub.watch_credits();
         let hub = self.hub.clone();
         let (tx, rx) = mpsc::channel(1);
         tokio::spawn(async move {
-            let _guard = guard;
+            let (_guard, _member) = (guard, member);
+            let mut sent: Option<v1::Credit> = None;
             loop {
                 let w = (*watch.borrow_and_update().clone()).clone();
                 let finished = w.finished;
                 if tx.send(Ok(w)).await.is_err() || finished {
                     break;
                 }
-                // Closed-version notices between weights versions.
+                // Credit notices between weights versions.
                 loop {
+                    if let Some(c) = hub.credit_for(actor)
+                        && c.incarnation == incarnation
+                        && sent.as_ref() != Some(&c)
+                    {
+                        sent = Some(c);
+                        if tx.send(Ok(hub.credit_notice(c))).await.is_err() {
+                            return;
+                        }
+                    }
                     tokio::select! {
                         r = watch.changed() => match r {
                             Ok(()) => break,
                             Err(_) => return,
                         },
-                        r = closed.changed() => {
-                            let Ok(()) = r else { return };
-                            let notice = (*closed.borrow_and_update()).map(|v| hub.closed_notice(v));
-                            if let Some(n) = notice && tx.send(Ok(n)).await.is_err() {
-                                return;
-                            }
-                        }
+                        r = credits.changed() => if r.is_err() {
+                            return;
+                        },
                     }
                 }
             }
@@ -152,6 +165,19 @@ impl LearnerService {
         self.hub
             .refuse(reason, format!("gRPC trajectory batch: {}", status.message()));
         status
+    }
+}
+
+/// A gRPC actor's place in flow control, while its weights stream is open.
+struct Member {
+    hub: Arc<Hub>,
+    actor: u32,
+    incarnation: u64,
+}
+
+impl Drop for Member {
+    fn drop(&mut self) {
+        self.hub.leave(self.actor, self.incarnation);
     }
 }
 
@@ -446,10 +472,16 @@ async fn attempt(
     if let Err(e) = link.set_config(config) {
         return Attempt::Fatal(ClientError::Setup(format!("the learner's {e}")));
     }
+    // A connection of its own in flow control: credit granted to an earlier
+    // one is void on both sides.
+    let incarnation = super::unique_id();
+    link.set_incarnation(incarnation);
     let watch = v1::WatchRequest {
         run: run.to_string(),
         protocol_version: proto::PROTOCOL_VERSION,
         actor_id: id.unwrap_or_default(),
+        workers: link.workers(),
+        incarnation,
     };
     let mut weights = match client.watch_weights(watch).await {
         Ok(w) => w.into_inner(),

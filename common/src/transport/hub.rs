@@ -1,6 +1,7 @@
 //! The learner's side of both transports: where trajectory batches arrive,
 //! where the newest weights wait for actors, and who is connected.
 
+use super::credit::{Credit, Ledger};
 use proto::v1;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU32, AtomicU64, AtomicUsize, Ordering};
@@ -35,8 +36,15 @@ pub struct Hub {
     config: v1::RunConfig,
     inbox: mpsc::Sender<Inbound>,
     weights: watch::Sender<Arc<v1::Weights>>,
-    /// The newest weights version whose trajectories are no longer wanted.
-    closed: watch::Sender<Option<u64>>,
+    /// Who may start how much (see [`super::credit`]).
+    ledger: Mutex<Ledger>,
+    /// Bumped whenever some actor's credit changed.
+    credits: watch::Sender<u64>,
+    /// Credit written off since the training loop last asked: (actor, instances).
+    expired: Mutex<Vec<(u32, u64)>>,
+    /// Actors over shared memory, by id: their incarnation (the process's
+    /// hello nonce). They leave the ledger when their heartbeats stop.
+    ipc_actors: Mutex<HashMap<u32, u64>>,
     next_actor: AtomicU32,
     seen: Mutex<HashMap<u32, Instant>>,
     grpc_watchers: AtomicUsize,
@@ -110,7 +118,9 @@ impl From<&crate::wire::PeerError> for Refusal {
 impl Hub {
     /// A hub serving `config` (its `session` set by the caller) with the
     /// first weights; actors that ask for an id get `first_actor_id`, then
-    /// the next ones not heard from. Returns the hub and the inbox the training loop drains.
+    /// the next ones not heard from. Credit follows the config's
+    /// `instances_per_step`, `instances_per_batch`, `max_staleness` and
+    /// `symmetries`. Returns the hub and the inbox the training loop drains.
     pub fn new(
         config: v1::RunConfig,
         weights: v1::Weights,
@@ -118,11 +128,22 @@ impl Hub {
         max_queued: usize,
     ) -> (Arc<Hub>, mpsc::Receiver<Inbound>) {
         let (tx, rx) = mpsc::channel();
+        let ledger = Ledger::new(
+            u64::from(config.instances_per_step),
+            u64::from(config.instances_per_batch),
+            u64::from(config.max_staleness),
+            u64::from(config.symmetries.max(1)),
+            weights.version,
+            Instant::now(),
+        );
         let hub = Hub {
             config,
             inbox: tx,
             weights: watch::Sender::new(Arc::new(weights)),
-            closed: watch::Sender::new(None),
+            ledger: Mutex::new(ledger),
+            credits: watch::Sender::new(0),
+            expired: Mutex::new(Vec::new()),
+            ipc_actors: Mutex::new(HashMap::new()),
             next_actor: AtomicU32::new(first_actor_id),
             seen: Mutex::new(HashMap::new()),
             grpc_watchers: AtomicUsize::new(0),
@@ -195,6 +216,10 @@ impl Hub {
             return;
         }
         self.queued.fetch_add(1, Ordering::Relaxed);
+        // Counted before the loop can take it. Credit freed by a delivery goes
+        // out at once, not at the loop's next turn: the loop may be mid-step.
+        let (actor, instances) = (batch.actor_id, batch.instances.len() as u64);
+        self.with_ledger(|l, now| l.arrived(actor, instances, now));
         // The loop outlives the transports; a send error means it is gone
         // and nobody is left to train on the batch.
         let _ = self.inbox.send(Inbound { batch, tally });
@@ -219,9 +244,127 @@ impl Hub {
         self.late.load(Ordering::Relaxed)
     }
 
-    /// The training loop took a batch out of the inbox.
-    pub fn took(&self) {
+    /// The training loop took a batch of `instances` out of the inbox and
+    /// now holds `pending` instances in its assembler.
+    pub fn took(&self, instances: usize, pending: usize) {
         self.queued.fetch_sub(1, Ordering::Relaxed);
+        self.with_ledger(|l, _| l.took(instances as u64, pending as u64));
+    }
+
+    /// The training loop holds `pending` instances in its assembler (after
+    /// taking a training batch, or dropping what went stale).
+    pub fn set_pending(&self, pending: usize) {
+        self.with_ledger(|l, _| l.took(0, pending as u64));
+    }
+
+    /// The training loop took its batch and trains it now: the next batch
+    /// is trained at weights `train_version`.
+    pub fn begin_step(&self, train_version: u64) {
+        self.with_ledger(|l, _| l.begin_step(train_version));
+    }
+
+    /// Called often by the training loop: writes off credit held past its
+    /// timeout (see [`Hub::expired_credit`]) and drops shared-memory actors
+    /// whose heartbeats stopped.
+    pub fn tick(&self) {
+        let now = Instant::now();
+        let gone: Vec<(u32, u64)> = {
+            let seen = self.seen.lock().expect("hub lock");
+            let mut ipc = self.ipc_actors.lock().expect("hub lock");
+            let gone = ipc
+                .iter()
+                .filter(|(id, _)| seen.get(id).is_none_or(|t| now.duration_since(*t) >= CONNECTED_WITHIN))
+                .map(|(&id, &inc)| (id, inc))
+                .collect();
+            ipc.retain(|id, _| seen.get(id).is_some_and(|t| now.duration_since(*t) < CONNECTED_WITHIN));
+            gone
+        };
+        self.with_ledger(|l, now| {
+            for (id, inc) in gone {
+                l.leave(id, inc);
+            }
+            let expired = l.expire(now);
+            self.expired.lock().expect("hub lock").extend(expired);
+        });
+    }
+
+    /// Credit written off since the last call, (actor, instances): actors
+    /// that held it past the timeout without delivering.
+    pub fn expired_credit(&self) -> Vec<(u32, u64)> {
+        std::mem::take(&mut *self.expired.lock().expect("hub lock"))
+    }
+
+    /// An actor (its `incarnation`: a process or a connection, with `workers`
+    /// rollouts at once) takes part in flow control from now on.
+    pub fn join(&self, actor: u32, incarnation: u64, workers: u32) {
+        self.with_ledger(|l, _| l.join(actor, incarnation, workers));
+    }
+
+    /// An actor over shared memory said hello (see [`Hub::join`]); it leaves
+    /// when its heartbeats stop.
+    pub fn join_ipc(&self, actor: u32, incarnation: u64, workers: u32) {
+        self.saw(actor);
+        self.ipc_actors.lock().expect("hub lock").insert(actor, incarnation);
+        self.join(actor, incarnation, workers);
+    }
+
+    /// The actor's incarnation is gone: its credit goes back to the others.
+    pub fn leave(&self, actor: u32, incarnation: u64) {
+        self.with_ledger(|l, _| l.leave(actor, incarnation));
+    }
+
+    /// The credit of `actor`, as the wire carries it.
+    pub fn credit_for(&self, actor: u32) -> Option<v1::Credit> {
+        self.ledger.lock().expect("hub lock").credit(actor).map(credit_to_wire)
+    }
+
+    /// Every actor's credit, as shared memory broadcasts it.
+    pub fn credits(&self) -> v1::Credits {
+        v1::Credits {
+            session: self.session(),
+            credits: self
+                .ledger
+                .lock()
+                .expect("hub lock")
+                .credits()
+                .into_iter()
+                .map(credit_to_wire)
+                .collect(),
+        }
+    }
+
+    /// A receiver that wakes whenever some actor's credit changed.
+    pub fn watch_credits(&self) -> watch::Receiver<u64> {
+        self.credits.subscribe()
+    }
+
+    /// The notice gRPC sends an actor for its credit.
+    pub fn credit_notice(&self, credit: v1::Credit) -> v1::Weights {
+        v1::Weights {
+            version: credit.min_version,
+            session: self.session(),
+            credit: Some(credit),
+            ..Default::default()
+        }
+    }
+
+    /// Instances granted to actors and not yet delivered.
+    pub fn credit_owed(&self) -> u64 {
+        self.ledger.lock().expect("hub lock").owed()
+    }
+
+    /// Applies `change`, grants what the window now has room for, and tells
+    /// the transports when any credit changed.
+    fn with_ledger(&self, change: impl FnOnce(&mut Ledger, Instant)) {
+        let now = Instant::now();
+        let changed = {
+            let mut l = self.ledger.lock().expect("hub lock");
+            change(&mut l, now);
+            l.grant(now)
+        };
+        if changed {
+            self.credits.send_modify(|g| *g += 1);
+        }
     }
 
     /// Whether the training loop's queue has room for more batches.
@@ -247,7 +390,9 @@ impl Hub {
 
     /// Publishes new weights to every transport.
     pub fn publish(&self, weights: v1::Weights) {
+        let version = weights.version;
         self.weights.send_replace(Arc::new(weights));
+        self.with_ledger(|l, now| l.published(version, now));
     }
 
     /// The newest weights.
@@ -258,28 +403,6 @@ impl Hub {
     /// A receiver that wakes on every new version.
     pub fn watch_weights(&self) -> watch::Receiver<Arc<v1::Weights>> {
         self.weights.subscribe()
-    }
-
-    /// Tells actors that trajectories of weights versions <= `version` are
-    /// no longer wanted (the learner has its batch for them), so they pause
-    /// until newer weights rather than sample for nothing.
-    pub fn close_through(&self, version: u64) {
-        self.closed.send_replace(Some(version));
-    }
-
-    /// A receiver that wakes on every [`Hub::close_through`].
-    pub fn watch_closed(&self) -> watch::Receiver<Option<u64>> {
-        self.closed.subscribe()
-    }
-
-    /// The notice transports send for [`Hub::close_through`]`(version)`.
-    pub fn closed_notice(&self, version: u64) -> v1::Weights {
-        v1::Weights {
-            version,
-            session: self.session(),
-            closed: true,
-            ..Default::default()
-        }
     }
 
     /// Counts an open gRPC weights stream until the guard drops; `None` when
@@ -302,6 +425,15 @@ impl Hub {
 
     pub fn is_finished(&self) -> bool {
         self.weights.borrow().finished
+    }
+}
+
+fn credit_to_wire(c: Credit) -> v1::Credit {
+    v1::Credit {
+        actor_id: c.actor_id,
+        incarnation: c.incarnation,
+        granted: c.granted,
+        min_version: c.min_version,
     }
 }
 

@@ -3,7 +3,7 @@
 //! Three publish-subscribe services per run, named after it so two runs on
 //! one host never mix: `caadrl/RUN/to-learner` (many actors publish hellos
 //! and trajectory batches, the learner subscribes, lossless), `caadrl/RUN/config`
-//! (the learner's answers to hellos, and its closed-version notices, kept off
+//! (the learner's answers to hellos, and every local actor's credit, kept off
 //! the weights service so they never displace its history) and `caadrl/RUN/weights` (history 1: a
 //! late joiner gets the newest weights at once). Payloads are byte slices:
 //! one kind byte, then the encoded `caadrl.v1` message.
@@ -12,7 +12,8 @@
 //! relies on the first message: an actor repeats its hello until it holds a
 //! config and weights (then once a second, as a heartbeat), and the learner
 //! answers a hello from an actor that is behind by sending config and weights
-//! again. A batch that reached no subscriber (learner not there yet, or
+//! again; credit is cumulative and sent again at every change and every
+//! heartbeat. A batch that reached no subscriber (learner not there yet, or
 //! restarting) stays with the actor and is sent again. Iceoryx2 objects are
 //! not `Send`: each endpoint lives on its own thread.
 
@@ -36,8 +37,8 @@ const HELLO: u8 = 1;
 const BATCH: u8 = 2;
 const CONFIG: u8 = 3;
 const WEIGHTS: u8 = 4;
-/// A `Weights` message with `closed` set (see [`Hub::close_through`]).
-const CLOSED: u8 = 5;
+/// Every local actor's credit (`Credits`, see [`super::credit`]).
+const CREDITS: u8 = 6;
 
 /// Local actor processes one run can have (subscribers of the weights).
 pub const MAX_LOCAL_ACTORS: usize = 16;
@@ -232,8 +233,8 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
     spawn("ipc-learner", setup, move |(s, (inbox, config, weights), bell)| {
         let mut watch = hub.watch_weights();
         watch.mark_changed();
-        let mut closed = hub.watch_closed();
-        closed.mark_unchanged();
+        let mut credits = hub.watch_credits();
+        credits.mark_changed();
         let mut finished_at: Option<Instant> = None;
         let mut last_cleanup = Instant::now();
         let mut warned = false;
@@ -269,14 +270,11 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
                 eprintln!("learner: {e}");
                 false
             });
-            if closed.has_changed().unwrap_or(false)
-                && let Some(v) = *closed.borrow_and_update()
-                && let Err(e) = send(&config, CLOSED, &hub.closed_notice(v).encode_to_vec())
-            {
-                eprintln!("learner: {e}");
-            }
             let current = hub.weights();
             let mut resend = watch.has_changed().unwrap_or(false);
+            // Credit goes out when it changed and with every heartbeat answered,
+            // so a lost message costs an actor a second at most.
+            let mut resend_credits = credits.has_changed().unwrap_or(false);
             for h in hellos {
                 if let Err(e) = check_peer(h.protocol_version, &h.run, hub.run()) {
                     refused(&hub, &mut warned, (&e).into(), format!("hello: {e}"));
@@ -288,9 +286,16 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
                         eprintln!("learner: {e}");
                     }
                 } else if let Some(id) = h.actor_id {
-                    hub.saw(id);
+                    hub.join_ipc(id, h.nonce, h.workers);
+                    resend_credits = true;
                 }
                 resend |= h.session != hub.session() || h.weights_version != current.version;
+            }
+            if resend_credits {
+                credits.mark_unchanged();
+                if let Err(e) = send(&config, CREDITS, &hub.credits().encode_to_vec()) {
+                    eprintln!("learner: {e}");
+                }
             }
             if resend {
                 let w = watch.borrow_and_update().clone();
@@ -350,6 +355,7 @@ pub fn connect_actor(
         Ok((s, ports, ring))
     };
     let nonce = super::unique_id();
+    link.set_incarnation(nonce);
     spawn("ipc-actor", setup, move |(s, (to_learner, config, weights), ring)| {
         let mut id = actor_id;
         let mut last_hello: Option<Instant> = None;
@@ -372,6 +378,7 @@ pub fn connect_actor(
                     nonce,
                     session,
                     weights_version: held.map_or(u64::MAX, |h| h.1),
+                    workers: link.workers(),
                 };
                 let _ = send(&to_learner, HELLO, &h.encode_to_vec());
                 let _ = ring.notify();
@@ -389,10 +396,10 @@ pub fn connect_actor(
                         if let Err(e) = link.set_config(c) {
                             eprintln!("actor: refused the learner's {e}");
                         }
-                    } else if let (CLOSED, Ok(w)) = (kind, v1::Weights::decode(body))
-                        && w.closed
+                    } else if let (CREDITS, Ok(all)) = (kind, v1::Credits::decode(body))
+                        && let Some(c) = id.and_then(|id| all.credits.iter().find(|c| c.actor_id == id))
                     {
-                        let _ = link.set_weights(&w);
+                        link.set_credit(all.session, c);
                     }
                 },
             )

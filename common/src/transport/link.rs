@@ -1,6 +1,7 @@
-//! The actor's side of both transports: the run config and the newest
-//! weights (decoded once, shared by every worker), and the queue of batches
-//! the workers send.
+//! The actor's side of both transports: the run config, the newest weights
+//! (decoded once, shared by every worker), the learner's credit (what the
+//! workers may start, see [`super::credit`]), and the queue of batches the
+//! workers send.
 
 use super::verify_weights;
 use crate::generator::ProblemClass;
@@ -10,7 +11,7 @@ use crate::wire::model_from_wire;
 use proto::v1;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use tokio::sync::mpsc;
 
 /// What a worker needs for its next batch.
@@ -21,42 +22,32 @@ pub struct Snapshot {
     pub session: u64,
     pub version: u64,
     pub policy: Arc<Policy>,
+    /// Instances to roll out: the config's `instances_per_batch`, or the
+    /// smaller remainder of the credit held.
+    pub instances: usize,
 }
 
 #[derive(Default)]
 struct State {
     config: Option<(v1::RunConfig, ProblemClass, PolicyConfig)>,
     weights: Option<(u64, u64, Arc<Policy>)>,
-    /// (session, version): trajectories of versions <= version are not wanted.
-    closed: Option<(u64, u64)>,
-    /// Synchronous runs: what the workers started under the weights held.
-    started: Started,
+    /// This process's (shared memory) or connection's (gRPC) incarnation:
+    /// credit granted to another is not ours.
+    incarnation: u64,
+    credit: Option<Held>,
     finished: bool,
 }
 
-/// Instances this actor's workers started under one version of the weights.
-/// A synchronous learner (max_staleness 0) trains on one step's worth of
-/// each version and drops the rest, so past that the workers wait for the
-/// next weights instead of rolling out a batch that is thrown away; without
-/// this the batch started between the last useful one and the learner's
-/// closed notice was, a third of all rollouts with one worker at pdp20.
-#[derive(Default)]
-struct Started {
-    /// (session, version) counted.
-    of: (u64, u64),
-    instances: u64,
-    /// Since when the step's worth has been started without the learner
-    /// closing the version (see [`PATIENCE`]).
-    full_since: Option<Instant>,
+/// The learner's newest credit for this incarnation, and what the workers
+/// started of it (see [`super::credit`]).
+#[derive(Clone, Copy, Debug, Default)]
+struct Held {
+    session: u64,
+    incarnation: u64,
+    granted: u64,
+    min_version: u64,
+    started: u64,
 }
-
-/// How long workers wait, having started a step's worth of instances,
-/// for the learner's closed notice or new weights before they start
-/// another batch anyway: a batch lost on the way (or refused) would
-/// otherwise leave a synchronous learner short for good. Too short costs
-/// only a batch that may be dropped; the notice usually comes within
-/// milliseconds of the last batch's arrival.
-pub const PATIENCE: Duration = Duration::from_secs(3);
 
 /// Shared by an actor's workers and its transport.
 pub struct Link {
@@ -64,33 +55,22 @@ pub struct Link {
     changed: Condvar,
     outgoing: mpsc::Sender<v1::TrajectoryBatch>,
     backend: Backend,
+    workers: usize,
 }
 
-impl Started {
-    /// Counts a batch about to start under `held`, or says to wait: the
-    /// run is synchronous and a step's worth of `held` is under way,
-    /// started less than `patience` ago.
-    fn claim(&mut self, c: &v1::RunConfig, held: (u64, u64), patience: Duration) -> bool {
-        let step = u64::from(c.instances_per_step);
-        if c.max_staleness > 0 || step == 0 {
-            return true;
+impl Held {
+    /// Counts a batch about to start with weights `version`, or says to
+    /// wait (None): no credit left, or weights older than it asks for.
+    fn claim(&mut self, version: u64, batch: u64, group: u64) -> Option<u64> {
+        if version < self.min_version {
+            return None;
         }
-        if self.of != held {
-            *self = Started {
-                of: held,
-                ..Started::default()
-            };
-        }
-        if self.instances >= step {
-            let since = *self.full_since.get_or_insert_with(Instant::now);
-            if since.elapsed() < patience {
-                return false;
-            }
-            // Still open: the learner lacks instances after all. One more batch.
-            self.full_since = None;
-        }
-        self.instances += u64::from(c.instances_per_batch);
-        true
+        let left = self.granted.saturating_sub(self.started);
+        let take = batch.min(left) / group * group;
+        (take > 0).then(|| {
+            self.started += take;
+            take
+        })
     }
 }
 
@@ -108,6 +88,7 @@ impl Link {
             changed: Condvar::new(),
             outgoing: tx,
             backend,
+            workers: workers.max(1),
         };
         (Arc::new(link), rx)
     }
@@ -140,6 +121,52 @@ impl Link {
         Ok(())
     }
 
+    /// Worker threads: rollouts this actor runs at once, its credit window.
+    pub fn workers(&self) -> u32 {
+        self.workers as u32
+    }
+
+    /// The transport (re)connected as `incarnation`: credit of an earlier
+    /// connection is void (the learner voided it too).
+    pub fn set_incarnation(&self, incarnation: u64) {
+        let mut s = self.state.lock().expect("link lock");
+        s.incarnation = incarnation;
+        s.credit = None;
+    }
+
+    /// Adopts the learner's credit for this actor, if it is for this
+    /// incarnation and the config held; counts are cumulative, so an older
+    /// message than one adopted changes nothing.
+    pub fn set_credit(&self, session: u64, c: &v1::Credit) {
+        let mut s = self.state.lock().expect("link lock");
+        let ours = s
+            .config
+            .as_ref()
+            .is_some_and(|(config, ..)| config.session == session && config.actor_id == c.actor_id)
+            && c.incarnation == s.incarnation;
+        if !ours {
+            return;
+        }
+        let started = match s.credit {
+            Some(h) if (h.session, h.incarnation) == (session, c.incarnation) => {
+                if c.granted < h.granted {
+                    return;
+                }
+                h.started
+            }
+            _ => 0,
+        };
+        s.credit = Some(Held {
+            session,
+            incarnation: c.incarnation,
+            granted: c.granted,
+            min_version: c.min_version,
+            started,
+        });
+        drop(s);
+        self.changed.notify_all();
+    }
+
     /// The config held, if any.
     pub fn config(&self) -> Option<v1::RunConfig> {
         self.state
@@ -162,10 +189,10 @@ impl Link {
 
     /// Adopts weights (hash checked, decoded for the config's model) unless
     /// they are the ones held. Returns whether they were new. A `finished`
-    /// message ends the actor.
+    /// message ends the actor; a credit notice is adopted as credit.
     pub fn set_weights(&self, w: &v1::Weights) -> Result<bool, String> {
-        if w.closed {
-            self.state.lock().expect("link lock").closed = Some((w.session, w.version));
+        if let Some(c) = &w.credit {
+            self.set_credit(w.session, c);
             return Ok(false);
         }
         if w.finished {
@@ -202,27 +229,24 @@ impl Link {
         self.state.lock().expect("link lock").finished
     }
 
-    /// Blocks until a config and weights are held that the learner still
-    /// wants trajectories of, returning them; None once the run is finished
-    /// or `stop` is set. The caller is taken to start one batch of the
-    /// config's `instances_per_batch` with them: in a synchronous run, once
-    /// the workers have started the learner's step worth of a version, the
-    /// next call waits for newer weights (or [`PATIENCE`]).
+    /// Blocks until a config, weights and credit for a batch are held,
+    /// returning them with the batch's size and counting it as started;
+    /// None once the run is finished or `stop` is set.
     pub fn wait_ready(&self, stop: &AtomicBool) -> Option<Snapshot> {
-        self.wait_ready_with(stop, PATIENCE)
-    }
-
-    fn wait_ready_with(&self, stop: &AtomicBool, patience: Duration) -> Option<Snapshot> {
         let mut s = self.state.lock().expect("link lock");
         loop {
             if s.finished || stop.load(Ordering::Relaxed) {
                 return None;
             }
             let state = &mut *s;
-            let wanted = |session: u64, version: u64| state.closed.is_none_or(|(cs, cv)| cs != session || version > cv);
-            if let (Some((c, class, _)), Some((session, version, p))) = (&state.config, &state.weights)
-                && wanted(*session, *version)
-                && state.started.claim(c, (*session, *version), patience)
+            if let (Some((c, class, _)), Some((session, version, p)), Some(credit)) =
+                (&state.config, &state.weights, &mut state.credit)
+                && credit.session == *session
+                && let Some(instances) = credit.claim(
+                    *version,
+                    u64::from(c.instances_per_batch),
+                    u64::from(c.symmetries.max(1)),
+                )
             {
                 return Some(Snapshot {
                     config: c.clone(),
@@ -230,6 +254,7 @@ impl Link {
                     session: *session,
                     version: *version,
                     policy: p.clone(),
+                    instances: instances as usize,
                 });
             }
             s = self
@@ -278,6 +303,7 @@ mod tests {
     use super::*;
     use crate::transport::weights_message;
     use crate::wire::model_to_wire;
+    use std::time::Instant;
 
     fn tiny() -> PolicyConfig {
         PolicyConfig {
@@ -289,25 +315,21 @@ mod tests {
         }
     }
 
-    /// A link holding the config of session 1 and weights `version`.
-    fn link_at(version: u64) -> (Arc<Link>, Vec<u8>) {
-        link_of(version, 0, 0)
-    }
-
-    /// As [`link_at`], for a learner of `max_staleness` training on
-    /// `instances_per_step` instances (4 per actor batch).
-    fn link_of(version: u64, max_staleness: u32, instances_per_step: u32) -> (Arc<Link>, Vec<u8>) {
+    /// A link of actor 5, incarnation 9, holding the config of session 1
+    /// (batches of 4 instances, groups of `symmetries`) and weights `version`.
+    fn link_at(version: u64, symmetries: u32) -> (Arc<Link>, Vec<u8>) {
         let (link, _rx) = Link::new(Backend::Flex, 1);
         let config = v1::RunConfig {
             problem: "pdp10-cluster".into(),
             model: Some(model_to_wire(&tiny())),
             instances_per_batch: 4,
             session: 1,
-            max_staleness,
-            instances_per_step,
+            actor_id: 5,
+            symmetries,
             ..Default::default()
         };
         link.set_config(config).unwrap();
+        link.set_incarnation(9);
         let device = Backend::Flex.device().unwrap();
         let bytes = crate::train::policy_to_bytes(&Policy::init(&tiny(), &device, 0)).unwrap();
         assert!(
@@ -317,39 +339,118 @@ mod tests {
         (link, bytes)
     }
 
-    fn ready_within(link: &Arc<Link>, wait: Duration) -> Option<u64> {
+    fn credit(granted: u64, min_version: u64) -> v1::Credit {
+        v1::Credit {
+            actor_id: 5,
+            incarnation: 9,
+            granted,
+            min_version,
+        }
+    }
+
+    /// The size of the batch a worker would start within `wait`, if any.
+    fn ready_within(link: &Arc<Link>, wait: Duration) -> Option<(u64, usize)> {
         let (link, stop) = (link.clone(), Arc::new(AtomicBool::new(false)));
         let s = stop.clone();
-        let worker = std::thread::spawn(move || link.wait_ready(&s).map(|snap| snap.version));
-        std::thread::sleep(wait);
+        let worker = std::thread::spawn(move || link.wait_ready(&s).map(|snap| (snap.version, snap.instances)));
+        // A deadline, not a sleep: a batch that can start returns at once.
+        let deadline = Instant::now() + wait;
+        while !worker.is_finished() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(2));
+        }
         stop.store(true, Ordering::Relaxed);
         worker.join().unwrap()
     }
 
+    const NOW: Duration = Duration::from_secs(5);
+    const NEVER: Duration = Duration::from_millis(300);
+
     #[test]
-    fn a_closed_version_pauses_workers_until_newer_weights() {
-        let (link, bytes) = link_at(3);
-        assert_eq!(ready_within(&link, Duration::from_millis(50)), Some(3));
-        // The learner has its batch for version 3: nothing more of it is wanted.
+    fn workers_start_only_what_the_credit_covers() {
+        let (link, _) = link_at(3, 1);
+        assert_eq!(ready_within(&link, NEVER), None, "no credit: no batch");
+        link.set_credit(1, &credit(10, 0));
+        assert_eq!(ready_within(&link, NOW), Some((3, 4)));
+        assert_eq!(ready_within(&link, NOW), Some((3, 4)));
+        assert_eq!(
+            ready_within(&link, NOW),
+            Some((3, 2)),
+            "the remainder, not a whole batch"
+        );
+        assert_eq!(ready_within(&link, NEVER), None, "10 granted, 10 started");
+        // Cumulative: an older message changes nothing, a newer one adds.
+        link.set_credit(1, &credit(6, 0));
+        assert_eq!(ready_within(&link, NEVER), None);
+        link.set_credit(1, &credit(14, 0));
+        assert_eq!(ready_within(&link, NOW), Some((3, 4)));
+    }
+
+    #[test]
+    fn credit_for_newer_weights_waits_for_them() {
+        let (link, bytes) = link_at(3, 1);
+        link.set_credit(1, &credit(4, 4));
+        assert_eq!(
+            ready_within(&link, NEVER),
+            None,
+            "weights 3 are older than the credit allows"
+        );
+        link.set_weights(&weights_message(4, bytes, 1, false)).unwrap();
+        assert_eq!(ready_within(&link, NOW), Some((4, 4)));
+    }
+
+    #[test]
+    fn credit_of_another_incarnation_session_or_actor_is_ignored() {
+        let (link, _) = link_at(3, 1);
+        let other_incarnation = v1::Credit {
+            incarnation: 8,
+            ..credit(4, 0)
+        };
+        let other_actor = v1::Credit {
+            actor_id: 6,
+            ..credit(4, 0)
+        };
+        link.set_credit(1, &other_incarnation);
+        link.set_credit(1, &other_actor);
+        link.set_credit(2, &credit(4, 0));
+        assert_eq!(ready_within(&link, NEVER), None);
+        // A reconnection voids what was granted to the connection before.
+        link.set_credit(1, &credit(4, 0));
+        link.set_incarnation(10);
+        assert_eq!(ready_within(&link, NEVER), None);
+        link.set_credit(
+            1,
+            &v1::Credit {
+                incarnation: 10,
+                ..credit(4, 0)
+            },
+        );
+        assert_eq!(ready_within(&link, NOW), Some((3, 4)));
+    }
+
+    #[test]
+    fn a_credit_notice_is_credit_not_weights() {
+        let (link, _) = link_at(3, 1);
         let notice = v1::Weights {
-            version: 3,
+            version: 0,
             session: 1,
-            closed: true,
+            credit: Some(credit(4, 0)),
             ..Default::default()
         };
         assert!(!link.set_weights(&notice).unwrap(), "a notice is not weights");
         assert_eq!(link.held(), Some((1, 3)), "the weights held stay");
-        assert_eq!(ready_within(&link, Duration::from_millis(300)), None);
-        // A notice of another learner (session) does not pause this one's weights.
-        let other = v1::Weights {
-            session: 2,
-            ..notice.clone()
-        };
-        link.set_weights(&other).unwrap();
-        assert_eq!(ready_within(&link, Duration::from_millis(50)), Some(3));
-        link.set_weights(&notice).unwrap();
-        link.set_weights(&weights_message(4, bytes, 1, false)).unwrap();
-        assert_eq!(ready_within(&link, Duration::from_millis(50)), Some(4));
+        assert_eq!(ready_within(&link, NOW), Some((3, 4)));
+    }
+
+    #[test]
+    fn batches_are_whole_symmetry_groups() {
+        let (link, _) = link_at(3, 2);
+        link.set_credit(1, &credit(5, 0));
+        assert_eq!(ready_within(&link, NOW), Some((3, 4)));
+        assert_eq!(
+            ready_within(&link, NEVER),
+            None,
+            "one instance left: not a group of two"
+        );
     }
 
     #[test]
@@ -363,50 +464,6 @@ mod tests {
             "a worker would wait for another's slot"
         );
         assert!(link.reserve(&stop).is_none(), "more slots than workers");
-    }
-
-    #[test]
-    fn a_synchronous_actor_starts_one_step_per_version() {
-        // The learner trains on 10 instances: three batches of 4, the last split.
-        let (link, bytes) = link_of(7, 0, 10);
-        for _ in 0..3 {
-            assert_eq!(ready_within(&link, Duration::from_millis(20)), Some(7));
-        }
-        assert_eq!(
-            ready_within(&link, Duration::from_millis(300)),
-            None,
-            "a fourth batch of version 7 would only be dropped"
-        );
-        link.set_weights(&weights_message(8, bytes, 1, false)).unwrap();
-        assert_eq!(ready_within(&link, Duration::from_millis(20)), Some(8));
-    }
-
-    #[test]
-    fn a_synchronous_actor_goes_on_when_the_learner_stays_short() {
-        // As if a batch of version 7 was lost: no notice, no new weights.
-        let (link, _) = link_of(7, 0, 4);
-        let stop = AtomicBool::new(false);
-        let patience = Duration::from_millis(150);
-        assert!(link.wait_ready_with(&stop, patience).is_some());
-        let started = Instant::now();
-        assert_eq!(link.wait_ready_with(&stop, patience).map(|s| s.version), Some(7));
-        let waited = started.elapsed();
-        assert!(
-            waited >= patience,
-            "went on after {waited:?}, before the patience of {patience:?}"
-        );
-        // And it waits again before the batch after that one.
-        let started = Instant::now();
-        assert!(link.wait_ready_with(&stop, patience).is_some());
-        assert!(started.elapsed() >= patience);
-    }
-
-    #[test]
-    fn an_asynchronous_actor_is_not_held_to_one_step() {
-        let (link, _) = link_of(7, 1, 4);
-        for _ in 0..4 {
-            assert_eq!(ready_within(&link, Duration::from_millis(20)), Some(7));
-        }
     }
 
     #[test]

@@ -3,10 +3,12 @@
 //! Two transports carry the same `caadrl.v1` messages: iceoryx2 shared memory
 //! between processes of one host ([`ipc`]) and gRPC across hosts ([`grpc`]).
 //! Neither decides anything: on the learner's side both feed one [`Hub`]
-//! (an inbox of trajectory batches, the newest weights, the run config); on
-//! the actor's side both fill one [`Link`] (the run config and decoded
-//! weights the workers read, a queue of batches they send).
+//! (an inbox of trajectory batches, the newest weights, the run config, the
+//! actors' [`credit`]); on the actor's side both fill one [`Link`] (the run
+//! config, decoded weights and credit the workers read, a queue of batches
+//! they send).
 
+pub mod credit;
 pub mod grpc;
 pub mod hub;
 pub mod ipc;
@@ -27,7 +29,7 @@ pub fn weights_message(version: u64, bytes: Vec<u8>, session: u64, finished: boo
         sha256,
         session,
         finished,
-        closed: false,
+        credit: None,
     }
 }
 

@@ -278,6 +278,20 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
     let mut step_started = Instant::now();
     let (mut waited, mut waited_total) = (Duration::ZERO, Duration::ZERO);
     while budget_left(&learner) && !stop.load(Ordering::Relaxed) {
+        hub.tick();
+        for (actor, instances) in hub.expired_credit() {
+            let text = format!(
+                "actor {actor} held credit for {instances} instances without delivering; granted to the others"
+            );
+            eprintln!("learner: {text}");
+            intake.events.push(v1::RunEvent {
+                step: learner.step,
+                kind: "credit_expired".into(),
+                text,
+                actor_id: actor,
+                ..Default::default()
+            });
+        }
         let wait_started = Instant::now();
         let arrived = inbox.recv_timeout(Duration::from_millis(100));
         waited += wait_started.elapsed();
@@ -292,12 +306,15 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
             let Ok(inb) = inbox.try_recv() else { break };
             intake.receive(&hub, inb, learner.step);
         }
-        if let Some(batches) = intake.assembler.take(learner.step) {
+        let taken = intake.assembler.take(learner.step);
+        if taken.is_some() {
+            // Credit from now on is for the batch trained at the weights this step makes.
+            hub.begin_step(learner.step + 1);
+        }
+        // What was taken or went stale in the assembler no longer holds the window.
+        hub.set_pending(intake.assembler.pending_instances());
+        if let Some(batches) = taken {
             let version = learner.step;
-            // What actors sample from now on for versions this old would only be dropped.
-            if let Some(unwanted) = version.checked_sub(cfg.max_staleness) {
-                hub.close_through(unwanted);
-            }
             let staleness = batches
                 .iter()
                 .map(|b| (version - b.weights_version.min(version)) as f64 * b.instances.len() as f64)
@@ -520,7 +537,6 @@ impl Intake {
     /// Decodes, checks and queues one arrival, keeping every count and
     /// noting joins and rejections for the log.
     fn receive(&mut self, hub: &Hub, inb: Inbound, version: u64) {
-        hub.took();
         let m = &inb.batch;
         let (actor, worker, p) = (m.actor_id, m.worker_id, m.mean_p_stay);
         if !self.actors.contains_key(&actor) {
@@ -552,6 +568,7 @@ impl Intake {
                 o
             }
         };
+        hub.took(m.instances.len(), self.assembler.pending_instances());
         if let Some(t) = inb.tally {
             let counter = match offer {
                 Offer::Queued => &t.accepted,
