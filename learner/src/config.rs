@@ -44,6 +44,14 @@ pub struct ServeConfig {
     pub actors: usize,
     /// Worker threads of each local actor.
     pub workers_per_actor: usize,
+    /// Compute threads of each local actor (its RAYON_NUM_THREADS); 0: the
+    /// host's cores split between the local actors, at least 1 each.
+    pub actor_threads: usize,
+    /// Scheduling niceness of the local actors (0 to 19): above the
+    /// learner's 0 they run on what the learner leaves idle, so the learner
+    /// keeps its cores and the actors, held to what it will train by credit,
+    /// fill its waits. 0: the learner's priority.
+    pub actor_nice: i32,
     /// The actor executable (default: `actor` beside this executable).
     pub actor_bin: Option<PathBuf>,
     pub checkpoint_every: u64,
@@ -98,6 +106,8 @@ impl Default for ServeConfig {
             bind: "0.0.0.0".into(),
             actors: 0,
             workers_per_actor: 1,
+            actor_threads: 0,
+            actor_nice: 19,
             actor_bin: None,
             checkpoint_every: 50,
             validate: None,
@@ -166,6 +176,16 @@ pub struct ServeArgs {
     /// Worker threads of each local actor. [default: 1]
     #[arg(long)]
     pub workers_per_actor: Option<usize>,
+    /// Compute threads of each local actor; 0: the host's cores split
+    /// between the local actors, at least 1 each. [default: 0]
+    #[arg(long, value_name = "N")]
+    pub actor_threads: Option<usize>,
+    /// Niceness of the local actors, 0 to 19. Above 0 they run on the cores
+    /// the learner leaves idle, so the learner keeps its speed; 0 shares the
+    /// cores evenly, which on a small host slows the learner more than it
+    /// speeds the actors. [default: 19]
+    #[arg(long, value_name = "N")]
+    pub actor_nice: Option<i32>,
     /// The actor executable for --actors. [default: `actor` beside this executable]
     #[arg(long, value_name = "FILE")]
     pub actor_bin: Option<PathBuf>,
@@ -244,6 +264,7 @@ impl ServeArgs {
         take!(port => port, bind => bind, problem => problem, batch_size => batch_size,
               actor_batch => actor_batch, max_staleness => max_staleness, run => run,
               actors => actors, workers_per_actor => workers_per_actor, seed => seed,
+              actor_threads => actor_threads, actor_nice => actor_nice,
               checkpoint_every => checkpoint_every, eval_every => eval_every,
               max_actors => max_actors, max_message_mib => max_message_mib);
         if self.max_steps.is_some() {
@@ -333,6 +354,12 @@ impl ServeConfig {
             if v == 0 {
                 bail!("{name} must be at least 1");
             }
+        }
+        if !(0..=19).contains(&self.actor_nice) {
+            bail!(
+                "actor_nice ({}) must be 0 to 19: actors run at the learner's priority or below",
+                self.actor_nice
+            );
         }
         if self.actors > common::transport::ipc::MAX_LOCAL_ACTORS {
             bail!(
@@ -479,6 +506,9 @@ mod tests {
         std::fs::write(&path, "[optim]\nimitation_search = 1\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("imitation_search"), "{e}");
+        std::fs::write(&path, "actor_nice = 20\n").unwrap();
+        let e = format!("{:#}", args.resolve().unwrap_err());
+        assert!(e.contains("actor_nice (20) must be 0 to 19"), "{e}");
         std::fs::write(&path, "problem = \"pdp7-cluster\"\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("pdp7"), "{e}");

@@ -4,6 +4,7 @@
 
 use crate::config::ServeConfig;
 use anyhow::{Result, bail};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -32,6 +33,17 @@ fn actor_bin(cfg: &ServeConfig) -> Result<PathBuf> {
     Ok(path)
 }
 
+/// Compute threads per local actor: `actor_threads`, else the host's cores
+/// split between the actors (the learner keeps its own pool; the actors'
+/// niceness leaves it its cores).
+pub fn actor_threads(cfg: &ServeConfig) -> usize {
+    if cfg.actor_threads > 0 {
+        return cfg.actor_threads;
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    (cores / cfg.actors.max(1)).max(1)
+}
+
 struct Slot {
     child: Option<Child>,
     started: Instant,
@@ -45,24 +57,40 @@ impl Supervisor {
         let stop = Arc::new(AtomicBool::new(false));
         let restarts = Arc::new(AtomicU64::new(0));
         let (s, r) = (stop.clone(), restarts.clone());
-        let (run, workers, n, dir) = (
+        let (run, workers, n, dir, nice) = (
             cfg.run.clone(),
             cfg.workers_per_actor,
             cfg.actors,
             log_dir.to_path_buf(),
+            cfg.actor_nice,
         );
+        let threads = actor_threads(cfg);
         let spawn = move |k: usize| -> std::io::Result<Child> {
             let log = std::fs::OpenOptions::new()
                 .create(true)
                 .append(true)
                 .open(dir.join(format!("actor-{k}.log")))?;
-            Command::new(&bin)
+            let mut command = Command::new(&bin);
+            command
                 .args(["--run", &run, "--id", &k.to_string(), "--workers", &workers.to_string()])
                 .arg("--exit-with-parent")
+                .env("RAYON_NUM_THREADS", threads.to_string())
                 .stdin(Stdio::null())
                 .stdout(log.try_clone()?)
-                .stderr(log)
-                .spawn()
+                .stderr(log);
+            if nice > 0 {
+                // SAFETY: between fork and exec only the async-signal-safe
+                // setpriority runs; it touches no memory of the parent's.
+                unsafe {
+                    command.pre_exec(move || {
+                        if libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
+                            return Err(std::io::Error::last_os_error());
+                        }
+                        Ok(())
+                    });
+                }
+            }
+            command.spawn()
         };
         let thread = std::thread::spawn(move || supervise(n, spawn, &s, &r));
         Ok(Supervisor {
@@ -168,5 +196,24 @@ fn supervise(n: usize, spawn: impl Fn(usize) -> std::io::Result<Child>, stop: &A
             termed = true;
         }
         std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn local_actors_split_the_cores_unless_told_their_threads() {
+        let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+        let mut cfg = ServeConfig {
+            actors: 2,
+            ..Default::default()
+        };
+        assert_eq!(actor_threads(&cfg), (cores / 2).max(1));
+        cfg.actors = cores * 4;
+        assert_eq!(actor_threads(&cfg), 1, "never fewer than one thread");
+        cfg.actor_threads = 3;
+        assert_eq!(actor_threads(&cfg), 3);
     }
 }

@@ -201,6 +201,14 @@ pub fn serve(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<Summary> {
         log_dir.display()
     );
     let mut supervisor = if cfg.actors > 0 {
+        eprintln!(
+            "learner: {} local actors, {} workers and {} compute threads each, at niceness {} \
+             (--workers-per-actor, --actor-threads, --actor-nice)",
+            cfg.actors,
+            cfg.workers_per_actor,
+            crate::supervisor::actor_threads(cfg),
+            cfg.actor_nice
+        );
         Some(Supervisor::start(cfg, &log_dir)?)
     } else {
         None
