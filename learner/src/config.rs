@@ -97,7 +97,7 @@ impl Default for ServeConfig {
             max_time: None,
             max_epochs: None,
             epoch_size: 100_000,
-            max_staleness: 2,
+            max_staleness: 0,
             seed: 1,
             model: PolicyConfig::default(),
             optim: OptimConfig::default(),
@@ -160,8 +160,11 @@ pub struct ServeArgs {
     #[arg(long)]
     pub epoch_size: Option<usize>,
     /// Drop trajectories more than this many weight versions old; 0 trains
-    /// strictly on-policy (the learner waits for a full batch of the current
-    /// version). [default: 2]
+    /// strictly on-policy (the actors roll out a step's batch for the
+    /// weights it trains at). On one host 0 learns more per minute: the
+    /// local actors run while the learner waits anyway. With actors on
+    /// other hosts, 1 or 2 lets them roll out while the learner trains
+    /// (deploy/run.toml sets 2). [default: 0]
     #[arg(long)]
     pub max_staleness: Option<u64>,
     /// Run name: keeps runs on one host apart; actors join with --run. [default: default]
