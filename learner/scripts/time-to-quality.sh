@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# Time to quality: the README's default training (`learner --actors 2`) for a
+# wall-time budget, then the PyTorch POMO reference (../shared/reference/pomo_ttq.py)
+# for the same budget, one after the other on this machine; each followed by
+# multi-start greedy (plain and x8) on a shared set. Prints a Markdown table.
+#
+#   learner/scripts/time-to-quality.sh                      # pdp20-uniform, 600 s each
+#   SECONDS_EACH=120 learner/scripts/time-to-quality.sh pdp10
+#   SKIP_REFERENCE=1 learner/scripts/time-to-quality.sh     # this project's run only
+#
+# Environment: LEARNER (a built learner; default the release build under
+# CARGO_TARGET_DIR or target/, with `actor` beside it), PY (a Python with torch;
+# default what ../shared/reference/setup.sh prints), SECONDS_EACH (600),
+# BATCH (64), LEARNER_ARGS (more flags for the learner, e.g. "--max-staleness 0").
+# Stop other work on the machine first: both programs take all its cores.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+problem=${1:-pdp20}
+secs=${SECONDS_EACH:-600}
+batch=${BATCH:-64}
+learner=${LEARNER:-${CARGO_TARGET_DIR:-target}/release/learner}
+[ -x "$learner" ] || { echo "time-to-quality.sh: no learner at $learner: run cargo build --release, or set LEARNER" >&2; exit 2; }
+data=../shared/data/$problem-uniform-v.jsonl
+[ -f "$data" ] || { echo "time-to-quality.sh: no shared set $data (problem pdp10, pdp20, pdp40 or pdp80)" >&2; exit 2; }
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+
+gap() { # the mean gap line of `learner eval`
+  "$learner" eval --data "$data" --solver model --checkpoint "$1" --augment "$2" 2>&1 |
+    awk '/^mean gap/ {print $3}'
+}
+
+echo "time-to-quality.sh: $(date -u +%FT%TZ), $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $problem-uniform, batch $batch, $secs s each" >&2
+echo "| program | steps | instances trained | received | stale | learner idle | greedy gap % | greedy x8 gap % |"
+echo "|---|---|---|---|---|---|---|---|"
+
+# shellcheck disable=SC2086 # LEARNER_ARGS is a list of flags
+"$learner" --actors 2 --problem "$problem-uniform" --batch-size "$batch" --max-time "$secs" \
+  --port 0 --bind 127.0.0.1 --run "ttq-$$" --log-dir "$work/run" ${LEARNER_ARGS:-} \
+  > "$work/learner.log" 2>&1 || { tail -20 "$work/learner.log" >&2; exit 1; }
+g1=$(gap "$work/run/checkpoint" 1)
+g8=$(gap "$work/run/checkpoint" 8)
+python3 - "$work/run/summary.json" "$g1" "$g8" "$batch" "${LEARNER_ARGS:-}" <<'EOF'
+import json, sys
+s = json.load(open(sys.argv[1]))
+g1, g8, batch, extra = sys.argv[2], sys.argv[3], int(sys.argv[4]), sys.argv[5]
+stale = 100 * s["dropped_stale"] / max(1, s["received"])
+name = "`learner --actors 2" + (" " + extra if extra else "") + "`"
+print(f"| {name} | {s['steps_this_run']} | {s['steps_this_run'] * batch} | {s['received']} "
+      f"| {stale:.1f} % | {100 * s['idle_fraction']:.1f} % | {g1} | {g8} |")
+EOF
+
+if [ -z "${SKIP_REFERENCE:-}" ]; then
+  py=${PY:-$(bash ../shared/reference/setup.sh)}
+  OMP_WAIT_POLICY=PASSIVE "$py" ../shared/reference/pomo_ttq.py --problem "$problem" --seconds "$secs" \
+    --batch "$batch" --data "$data" > "$work/ttq.json"
+  python3 - "$work/ttq.json" <<'EOF'
+import json, sys
+r = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+print(f"| PyTorch `pomo_ttq.py` | {r['steps']} | {r['instances']} | – | – | – | {r['greedy_x1_gap']} | {r['greedy_x8_gap']} |")
+EOF
+fi
