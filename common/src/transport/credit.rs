@@ -327,13 +327,17 @@ mod tests {
         assert!(l.owed() + l.pending + l.queued <= l.window());
         // Asynchronous credit is for the newest weights published, 0, while step 1 trains.
         assert_eq!(l.credit(0).unwrap().min_version, 0);
-        l.took(0, 0);
+        // Actor 0 delivers its other 4, the loop trains them: the room goes to
+        // the next actor in turn (3), for the weights the step before made.
+        l.arrived(0, 4, t);
+        l.took(4, 0);
         l.begin_step(3);
         l.grant(t);
+        let c = l.credit(3).unwrap();
         assert_eq!(
-            l.credit(0).unwrap().min_version,
-            2,
-            "not max_staleness behind: queued it would age past it"
+            (c.granted, c.min_version),
+            (4, 2),
+            "not max_staleness behind: queued that long it would age past it"
         );
     }
 
