@@ -285,6 +285,10 @@ pub fn serve_learner(hub: Arc<Hub>, stop: Arc<AtomicBool>) -> Result<JoinHandle<
                     if let Err(e) = send(&config, CONFIG, &c.encode_to_vec()) {
                         eprintln!("learner: {e}");
                     }
+                    // Credit right behind the config: a joining actor rolls
+                    // out as soon as it holds the weights, not a heartbeat later.
+                    hub.join_ipc(c.actor_id, h.nonce, h.workers);
+                    resend_credits = true;
                 } else if let Some(id) = h.actor_id {
                     hub.join_ipc(id, h.nonce, h.workers);
                     resend_credits = true;
@@ -396,6 +400,8 @@ pub fn connect_actor(
                         if let Err(e) = link.set_config(c) {
                             eprintln!("actor: refused the learner's {e}");
                         }
+                        // Say hello in the session at once: it asks for credit.
+                        last_hello = None;
                     } else if let (CREDITS, Ok(all)) = (kind, v1::Credits::decode(body))
                         && let Some(c) = id.and_then(|id| all.credits.iter().find(|c| c.actor_id == id))
                     {
