@@ -271,12 +271,14 @@ impl Hub {
         let gone: Vec<(u32, u64)> = {
             let seen = self.seen.lock().expect("hub lock");
             let mut ipc = self.ipc_actors.lock().expect("hub lock");
-            let gone = ipc
+            let gone: Vec<(u32, u64)> = ipc
                 .iter()
                 .filter(|(id, _)| seen.get(id).is_none_or(|t| now.duration_since(*t) >= CONNECTED_WITHIN))
                 .map(|(&id, &inc)| (id, inc))
                 .collect();
-            ipc.retain(|id, _| seen.get(id).is_some_and(|t| now.duration_since(*t) < CONNECTED_WITHIN));
+            for (id, _) in &gone {
+                ipc.remove(id);
+            }
             gone
         };
         self.with_ledger(|l, now| {
@@ -346,11 +348,6 @@ impl Hub {
             credit: Some(credit),
             ..Default::default()
         }
-    }
-
-    /// Instances granted to actors and not yet delivered.
-    pub fn credit_owed(&self) -> u64 {
-        self.ledger.lock().expect("hub lock").owed()
     }
 
     /// Applies `change`, grants what the window now has room for, and tells
