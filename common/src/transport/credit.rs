@@ -58,6 +58,13 @@ struct Account {
     slowest: Duration,
 }
 
+impl Account {
+    /// See [`Ledger::timeout`].
+    fn timeout(&self) -> Duration {
+        MIN_TIMEOUT.max(self.slowest * 4)
+    }
+}
+
 /// The learner's credit book (see the module's documentation).
 #[derive(Clone, Debug)]
 pub struct Ledger {
@@ -105,8 +112,7 @@ impl Ledger {
     /// Credit younger than this stays with an actor that has not delivered:
     /// [`MIN_TIMEOUT`], or four times the slowest delivery seen from it.
     pub fn timeout(&self, actor: u32) -> Duration {
-        let slowest = self.accounts.get(&actor).map_or(Duration::ZERO, |a| a.slowest);
-        MIN_TIMEOUT.max(slowest * 4)
+        self.accounts.get(&actor).map_or(MIN_TIMEOUT, Account::timeout)
     }
 
     /// Actor `actor` (this `incarnation`, with `workers` rollouts at once) is
@@ -185,7 +191,7 @@ impl Ledger {
     pub fn expire(&mut self, now: Instant) -> Vec<(u32, u64)> {
         let mut expired = Vec::new();
         for (&id, a) in &mut self.accounts {
-            let timeout = MIN_TIMEOUT.max(a.slowest * 4);
+            let timeout = a.timeout();
             if a.owed > 0
                 && a.ready_since
                     .is_some_and(|t| now.saturating_duration_since(t) > timeout)
@@ -201,8 +207,7 @@ impl Ledger {
     /// Grants what the window has room for, a batch per worker at most to
     /// each actor, taking turns; returns whether any credit changed.
     pub fn grant(&mut self, now: Instant) -> bool {
-        let owed: u64 = self.accounts.values().map(|a| a.owed).sum();
-        let mut room = self.window().saturating_sub(self.queued + self.pending + owed);
+        let mut room = self.window().saturating_sub(self.queued + self.pending + self.owed());
         // Asynchronous: the newest weights published. An instance granted
         // now waits behind at most the window, S batches, so it is trained at
         // most S versions after them; allowing older weights would age it

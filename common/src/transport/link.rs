@@ -38,12 +38,11 @@ struct State {
     finished: bool,
 }
 
-/// The learner's newest credit for this incarnation, and what the workers
-/// started of it (see [`super::credit`]).
+/// The learner's newest credit for this incarnation (set_incarnation drops
+/// it), and what the workers started of it (see [`super::credit`]).
 #[derive(Clone, Copy, Debug, Default)]
 struct Held {
     session: u64,
-    incarnation: u64,
     granted: u64,
     min_version: u64,
     started: u64,
@@ -148,7 +147,7 @@ impl Link {
             return;
         }
         let started = match s.credit {
-            Some(h) if (h.session, h.incarnation) == (session, c.incarnation) => {
+            Some(h) if h.session == session => {
                 if c.granted < h.granted {
                     return;
                 }
@@ -158,7 +157,6 @@ impl Link {
         };
         s.credit = Some(Held {
             session,
-            incarnation: c.incarnation,
             granted: c.granted,
             min_version: c.min_version,
             started,
