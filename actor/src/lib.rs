@@ -4,14 +4,14 @@
 //! [`Link`]; the workers never know which one it is.
 
 use anyhow::{Result, bail};
-use common::actor::{WorkerId, generate_batch};
-use common::model::Backend;
-use common::transport::{DEFAULT_RUN, Link, check_run_name, grpc, ipc, read_pem, read_token};
-use common::wire::batch_to_wire;
+use policy::Backend;
+use policy::sampling::{WorkerId, generate_batch};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
+use transport::wire::batch_to_wire;
+use transport::{DEFAULT_RUN, Link, check_run_name, grpc, ipc, read_pem, read_token};
 
 /// What `actor` was asked to do.
 #[derive(Clone, Debug, clap::Args)]
@@ -197,7 +197,7 @@ fn check_url(url: &str) -> Result<()> {
 }
 
 /// One worker: batch k under the weights held (k restarts at 0 with each
-/// new version, see [`common::actor`]), of as many instances as the
+/// new version, see [`policy::sampling`]), of as many instances as the
 /// learner's credit covers, sent as soon as it is done.
 fn worker(link: &Link, w: u32, stop: &AtomicBool, batches: &AtomicU64, rollouts: &AtomicU64) {
     let mut held = None;

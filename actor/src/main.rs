@@ -4,9 +4,9 @@
 /// MB that every step allocates went to mmap and back to the OS, so every
 /// step paid page faults, page zeroing and TLB shootdowns (measured: pdp80
 /// training 14.0 -> 15.0 instances/s, pdp80 rollouts 58 -> 63); `main` also
-/// turns mimalloc's purging off (see `common::allocator`).
+/// turns mimalloc's purging off (see `policy::allocator`).
 #[global_allocator]
-static GLOBAL: common::allocator::MiMalloc = common::allocator::MiMalloc;
+static GLOBAL: policy::allocator::MiMalloc = policy::allocator::MiMalloc;
 
 use anyhow::Result;
 use clap::Parser;
@@ -33,7 +33,7 @@ struct Cli {
 }
 
 fn main() -> Result<()> {
-    common::allocator::keep_freed_memory();
+    policy::allocator::keep_freed_memory();
     let cli = Cli::parse();
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

@@ -1,4 +1,4 @@
-"""The shapes of common/benches/gemm.rs with PyTorch on one thread.
+"""The shapes of common/policy/benches/gemm.rs with PyTorch on one thread.
 
     OMP_NUM_THREADS=1 $(bash ../shared/reference/setup.sh) learner/scripts/gemm-rate.py
 

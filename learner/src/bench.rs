@@ -17,12 +17,12 @@
 //! repeated runs after one warm-up.
 
 use anyhow::{Context, Result, bail};
-use common::model::{Backend, PolicyConfig, Variant};
-use common::rng::Pcg64;
-use common::rollout::{Decode, rollout};
-use common::train::{Learner, OptimConfig, Trajectories};
-use common::{Generator, Instance, ProblemClass};
+use policy::rollout::{Decode, rollout};
+use policy::{Backend, PolicyConfig, Variant};
+use problem::rng::Pcg64;
+use problem::{Generator, Instance, ProblemClass};
 use std::time::Instant;
+use training::{Learner, OptimConfig, Trajectories};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum What {

@@ -137,8 +137,8 @@ fn read_run(spec: &str, window: usize) -> Result<Run> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use common::runlog::RunLog;
     use proto::v1;
+    use runlog::RunLog;
 
     /// A log of `steps` steps whose batch cost is `cost(step)`, validated every 10 steps.
     fn log(dir: &std::path::Path, name: &str, steps: u64, cost: impl Fn(u64) -> f64) -> String {

@@ -2,12 +2,12 @@
 //! whose every field a flag of the same name overrides.
 
 use anyhow::{Context, Result, bail};
-use common::ProblemClass;
-use common::model::PolicyConfig;
-use common::train::OptimConfig;
-use common::transport::{DEFAULT_RUN, check_run_name};
+use policy::PolicyConfig;
+use problem::ProblemClass;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use training::OptimConfig;
+use transport::{DEFAULT_RUN, check_run_name};
 
 /// Everything a training run is, as written to `LOG_DIR/run.toml`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -127,36 +127,38 @@ impl Default for ServeConfig {
 }
 
 /// The flags of the training server; each overrides the config file's field.
+/// Their `--help` defaults come from [`ServeConfig::default`] ([`with_defaults`]),
+/// not from these comments, so the two cannot disagree.
 #[derive(Clone, Debug, Default, clap::Args)]
 pub struct ServeArgs {
     /// TOML file with any of the fields below (names with `_`), plus [model] and [optim] tables.
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
-    /// gRPC port actors on other hosts connect to (0: any free port). [default: 50051]
+    /// gRPC port actors on other hosts connect to (0: any free port).
     #[arg(long)]
     pub port: Option<u16>,
-    /// Address the gRPC server binds. [default: 0.0.0.0]
+    /// Address the gRPC server binds.
     #[arg(long, value_name = "ADDR")]
     pub bind: Option<String>,
-    /// Problem class and distribution, e.g. pdp20-cluster. [default: pdp20-cluster]
+    /// Problem class and distribution, e.g. pdp20-cluster.
     #[arg(long, value_name = "CLASS")]
     pub problem: Option<ProblemClass>,
-    /// Instances per learner step, each with n POMO rollouts. [default: 512]
+    /// Instances per learner step, each with n POMO rollouts.
     #[arg(long)]
     pub batch_size: Option<usize>,
-    /// Instances per actor batch. [default: 32]
+    /// Instances per actor batch.
     #[arg(long)]
     pub actor_batch: Option<usize>,
-    /// Stop after this many learner steps, counted across resumes. [default: none]
+    /// Stop after this many learner steps, counted across resumes.
     #[arg(long)]
     pub max_steps: Option<u64>,
-    /// Stop after this many seconds. [default: none]
+    /// Stop after this many seconds.
     #[arg(long, value_name = "SECONDS")]
     pub max_time: Option<f64>,
-    /// Stop after this many epochs of --epoch-size trained instances, counted across resumes. [default: none]
+    /// Stop after this many epochs of --epoch-size trained instances, counted across resumes.
     #[arg(long)]
     pub max_epochs: Option<f64>,
-    /// Instances per epoch. [default: 100000]
+    /// Instances per epoch.
     #[arg(long)]
     pub epoch_size: Option<usize>,
     /// Drop trajectories more than this many weight versions old; 0 trains
@@ -164,32 +166,32 @@ pub struct ServeArgs {
     /// weights it trains at). On one host 0 learns more per minute: the
     /// local actors run while the learner waits anyway. With actors on
     /// other hosts, 1 or 2 lets them roll out while the learner trains
-    /// (deploy/run.toml sets 2). [default: 0]
+    /// (deploy/run.toml sets 2).
     #[arg(long)]
     pub max_staleness: Option<u64>,
-    /// Run name: keeps runs on one host apart; actors join with --run. [default: default]
+    /// Run name: keeps runs on one host apart; actors join with --run.
     #[arg(long, value_name = "NAME")]
     pub run: Option<String>,
-    /// Directory for metrics.jsonl, checkpoint/, actor logs and summary.json. [default: runs/RUN]
+    /// Directory for metrics.jsonl, checkpoint/, actor logs and summary.json.
     #[arg(long, value_name = "DIR")]
     pub log_dir: Option<PathBuf>,
-    /// Start and supervise N local actor processes (shared memory; restarted if they die). [default: 0]
+    /// Start and supervise N local actor processes (shared memory; restarted if they die).
     #[arg(long, value_name = "N")]
     pub actors: Option<usize>,
-    /// Worker threads of each local actor. [default: 1]
+    /// Worker threads of each local actor.
     #[arg(long)]
     pub workers_per_actor: Option<usize>,
     /// Compute threads of each local actor; 0: the host's cores split
-    /// between the local actors, at least 1 each. [default: 0]
+    /// between the local actors, at least 1 each.
     #[arg(long, value_name = "N")]
     pub actor_threads: Option<usize>,
     /// Niceness of the local actors, 0 to 19. Above 0 they run on the cores
     /// the learner leaves idle, so the learner keeps its speed; 0 shares the
     /// cores evenly, which on a small host slows the learner more than it
-    /// speeds the actors. [default: 19]
+    /// speeds the actors.
     #[arg(long, value_name = "N")]
     pub actor_nice: Option<i32>,
-    /// The actor executable for --actors. [default: `actor` beside this executable]
+    /// The actor executable for --actors.
     #[arg(long, value_name = "FILE")]
     pub actor_bin: Option<PathBuf>,
     /// Continue from LOG_DIR/checkpoint (weights, optimiser, step, seed).
@@ -206,26 +208,26 @@ pub struct ServeArgs {
     /// in LOG_DIR, so the same command also continues the run it started.
     #[arg(long, value_name = "DIR")]
     pub init_from: Option<PathBuf>,
-    /// Seed of the weights and of every actor's streams. [default: 1]
+    /// Seed of the weights and of every actor's streams.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Adam learning rate. [default: 1e-4]
+    /// Adam learning rate.
     #[arg(long)]
     pub lr: Option<f64>,
     /// Policy configuration as JSON, e.g. '{"n_layers": 3}' (fields of the [model] table).
     #[arg(long, value_name = "JSON")]
     pub model: Option<String>,
-    /// Steps between checkpoints. [default: 50]
+    /// Steps between checkpoints.
     #[arg(long)]
     pub checkpoint_every: Option<u64>,
     /// Validation set (JSON Lines), decoded greedily; evaluated at the end and every --eval-every steps.
     #[arg(long, value_name = "FILE")]
     pub validate: Option<PathBuf>,
-    /// Steps between validations (0: only at the end). [default: 0]
+    /// Steps between validations (0: only at the end).
     #[arg(long)]
     pub eval_every: Option<u64>,
     /// Share of steps whose trained trajectories go to the MCAP log, 0 to 1
-    /// (1 keeps all, which `learner replay --retrain` needs). [default: 1]
+    /// (1 keeps all, which `learner replay --retrain` needs).
     #[arg(long, value_name = "RATE")]
     pub episode_sampling: Option<f64>,
     /// Check the configuration (file and flags), print it as TOML, and exit.
@@ -246,12 +248,66 @@ pub struct ServeArgs {
     /// Mutual TLS: admit only actors presenting a certificate this CA (PEM) signed.
     #[arg(long, value_name = "FILE")]
     pub tls_client_ca: Option<PathBuf>,
-    /// gRPC actors served at once; more are told to retry. [default: 256]
+    /// gRPC actors served at once; more are told to retry.
     #[arg(long)]
     pub max_actors: Option<usize>,
-    /// The largest gRPC message either way, in MiB. [default: 256]
+    /// The largest gRPC message either way, in MiB.
     #[arg(long, value_name = "MIB")]
     pub max_message_mib: Option<usize>,
+}
+
+/// What `--help` shows as the default of each server flag, by flag id: the
+/// value of the field of the same name in [`ServeConfig::default`] (and
+/// `lr` from its `[optim]`), and for the settings whose default is not a
+/// value, what happens without them.
+pub fn default_values() -> std::collections::BTreeMap<String, String> {
+    let config = toml::Value::try_from(ServeConfig::default()).expect("the default config serialises");
+    let show = |v: &toml::Value| match v {
+        toml::Value::String(s) => Some(s.clone()),
+        toml::Value::Table(_) | toml::Value::Array(_) => None,
+        other => Some(other.to_string()),
+    };
+    let table = config.as_table().expect("a table");
+    let mut out: std::collections::BTreeMap<String, String> =
+        table.iter().filter_map(|(k, v)| Some((k.clone(), show(v)?))).collect();
+    if let Some(lr) = table.get("optim").and_then(|o| o.get("lr")).and_then(show) {
+        out.insert("lr".into(), lr);
+    }
+    for (id, what) in [
+        ("max_steps", "none"),
+        ("max_time", "none"),
+        ("max_epochs", "none"),
+        ("log_dir", "runs/RUN"),
+        ("actor_bin", "`actor` beside this executable"),
+    ] {
+        out.entry(id.into()).or_insert_with(|| what.into());
+    }
+    // Switches (false) and the ones without a default say so in their help.
+    out.retain(|_, v| v != "false");
+    out
+}
+
+/// `cmd`, whose arguments include [`ServeArgs`]' flags, with each of those
+/// flags' help ending in its default from [`default_values`].
+pub fn with_defaults(cmd: clap::Command) -> clap::Command {
+    let defaults = default_values();
+    let ids: Vec<String> = cmd.get_arguments().map(|a| a.get_id().to_string()).collect();
+    ids.into_iter().fold(cmd, |cmd, id| match defaults.get(&id) {
+        Some(v) => cmd.mut_arg(&id, |a| {
+            let tail = format!(" [default: {v}]");
+            let help = a.get_help().map(|h| format!("{h}{tail}"));
+            let long = a.get_long_help().map(|h| format!("{h}{tail}"));
+            let a = match help {
+                Some(h) => a.help(h),
+                None => a,
+            };
+            match long {
+                Some(h) => a.long_help(h),
+                None => a,
+            }
+        }),
+        None => cmd,
+    })
 }
 
 impl ServeArgs {
@@ -327,7 +383,7 @@ pub fn model_flag(json: &str) -> Result<PolicyConfig> {
 }
 
 /// Warns (on stderr) when `symmetries` trains `problem` on copies its
-/// generator never draws (see [`common::Distribution::symmetries_kept`]).
+/// generator never draws (see [`problem::Distribution::symmetries_kept`]).
 pub fn warn_symmetries(problem: ProblemClass, symmetries: usize) {
     let kept = problem.distribution.symmetries_kept();
     if symmetries > kept {
@@ -364,10 +420,10 @@ impl ServeConfig {
                 self.actor_nice
             );
         }
-        if self.actors > common::transport::ipc::MAX_LOCAL_ACTORS {
+        if self.actors > transport::ipc::MAX_LOCAL_ACTORS {
             bail!(
                 "actors: at most {} local actors per run (more can join over gRPC from other hosts)",
-                common::transport::ipc::MAX_LOCAL_ACTORS
+                transport::ipc::MAX_LOCAL_ACTORS
             );
         }
         self.optim.check().map_err(anyhow::Error::msg)?;
@@ -423,8 +479,8 @@ impl ServeConfig {
     }
 
     /// Whom gRPC admits, and how much: the token and TLS files read.
-    pub fn grpc_options(&self) -> Result<common::transport::grpc::ServeOptions> {
-        use common::transport::{grpc::ServerTls, read_pem, read_token};
+    pub fn grpc_options(&self) -> Result<transport::grpc::ServeOptions> {
+        use transport::{grpc::ServerTls, read_pem, read_token};
         let pem = |what: &str, p: &Path| read_pem(what, p).map_err(anyhow::Error::msg);
         let tls = match (&self.tls_cert, &self.tls_key) {
             (Some(c), Some(k)) => Some(ServerTls {
@@ -438,7 +494,7 @@ impl ServeConfig {
             }),
             _ => None,
         };
-        Ok(common::transport::grpc::ServeOptions {
+        Ok(transport::grpc::ServeOptions {
             token: read_token(self.auth_token_file.as_deref()).map_err(anyhow::Error::msg)?,
             tls,
             max_actors: self.max_actors,

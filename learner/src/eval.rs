@@ -2,15 +2,15 @@
 //! instance and summarise cost, gap to the references and time.
 
 use anyhow::{Context, Result, bail};
-use common::data::{DataError, Dataset, Reference, SolutionRecord, read_any, read_references, write_jsonl};
-use common::model::Backend;
-use common::rng::Pcg64;
-use common::rollout::{Decode, rollout, rollouts_per_instance};
-use common::solver::{ExactSolver, HeuristicSolver, Solution, nearest_neighbour};
-use common::tour::gap_percent;
-use common::train::load_policy;
-use common::{Instance, check_tour, tour_cost};
 use indicatif::{ProgressBar, ProgressStyle};
+use policy::Backend;
+use policy::rollout::{Decode, rollout, rollouts_per_instance};
+use policy::weights::load_policy;
+use problem::data::{DataError, Dataset, Reference, SolutionRecord, read_any, read_references, write_jsonl};
+use problem::rng::Pcg64;
+use problem::solver::{ExactSolver, HeuristicSolver, Solution, nearest_neighbour};
+use problem::tour::gap_percent;
+use problem::{Instance, check_tour, tour_cost};
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -320,7 +320,7 @@ pub fn solve_with_model(instances: &[Instance], m: &ModelOptions, bar: &Progress
 /// [`solve_with_model`] with a policy in hand (the learner's validation);
 /// `m.checkpoint` and `m.backend` are not used.
 pub fn solve_with_policy(
-    policy: &common::model::Policy,
+    policy: &policy::Policy,
     instances: &[Instance],
     m: &ModelOptions,
     bar: &ProgressBar,

@@ -1,8 +1,8 @@
 //! `learner generate`: instance files from the seeded generators.
 
 use anyhow::{Context, Result};
-use common::data::write_instances;
-use common::{Generator, Instance, ProblemClass};
+use problem::data::write_instances;
+use problem::{Generator, Instance, ProblemClass};
 use std::path::Path;
 
 /// Draws `count` instances of `class` from `numpy.random.default_rng(seed)`'s

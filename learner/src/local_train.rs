@@ -2,14 +2,14 @@
 //! checkpoints, resume, a progress bar and a final validation.
 
 use anyhow::{Context, Result, bail};
-use common::ProblemClass;
-use common::data::read_instances;
-use common::model::{Backend, PolicyConfig};
-use common::train::{Learner, OptimConfig, train_single_process};
 use indicatif::{ProgressBar, ProgressStyle};
+use policy::{Backend, PolicyConfig};
+use problem::ProblemClass;
+use problem::data::read_instances;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
+use training::{Learner, OptimConfig, train_single_process};
 
 #[derive(Clone, Debug, clap::Args)]
 pub struct LocalTrain {
@@ -34,37 +34,37 @@ pub struct LocalTrain {
     #[arg(long, default_value_t = 0.1)]
     pub lr_gamma: f64,
     /// Train each instance with its images under the first K of the unit
-    /// square's 8 symmetries, all sharing one baseline (Sym-NCO; see the
-    /// README's `optim.symmetries`): 8 for `uniform`, 2 for `cluster`.
+    /// square's 8 symmetries, all sharing one baseline (Sym-NCO; see
+    /// docs/training.md, `optim.symmetries`): 8 for `uniform`, 2 for `cluster`.
     /// --batch-size must be a multiple of it [default: 1; with --resume, the
     /// checkpoint's unless given].
     #[arg(long, value_name = "K")]
     pub symmetries: Option<usize>,
     /// Multiply the advantage of each instance's best rollout by W (Leader
-    /// Reward; see the README's `optim.leader_weight`) [default: 1, plain
+    /// Reward; see docs/training.md, `optim.leader_weight`) [default: 1, plain
     /// POMO; with --resume, the checkpoint's unless given].
     #[arg(long, value_name = "W")]
     pub leader_weight: Option<f64>,
-    /// Weight of the self-imitation term (see the README's
+    /// Weight of the self-imitation term (see docs/training.md,
     /// `optim.self_imitation`): also learn each instance's best x8 greedy
     /// tour [default: 0, off; with --resume, the checkpoint's unless given].
     #[arg(long, value_name = "W")]
     pub self_imitation: Option<f64>,
     /// Also search the self-imitation targets among K sampled tours in each
-    /// of the eight views, not only their greedy ones (see the README's
+    /// of the eight views, not only their greedy ones (see docs/training.md,
     /// `optim.imitation_samples`) [default: 0; with --resume, the
     /// checkpoint's unless given].
     #[arg(long, value_name = "K")]
     pub imitation_samples: Option<usize>,
     /// Improve each self-imitation target with the heuristic solver's local
-    /// search before imitating it (see the README's
+    /// search before imitating it (see docs/training.md,
     /// `optim.imitation_search`) [default: off; with --resume, the
     /// checkpoint's unless given].
     #[arg(long, value_name = "BOOL", num_args = 0..=1, default_missing_value = "true")]
     pub imitation_search: Option<bool>,
     /// Weight of a second self-imitation term that learns every pickup
-    /// start's shortest tour, not only each instance's best (see the
-    /// README's `optim.imitation_starts`) [default: 0, off; with --resume,
+    /// start's shortest tour, not only each instance's best (see
+    /// docs/training.md, `optim.imitation_starts`) [default: 0, off; with --resume,
     /// the checkpoint's unless given].
     #[arg(long, value_name = "W")]
     pub imitation_starts: Option<f64>,
@@ -215,7 +215,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         let insts = read_instances(v)?.strict()?;
         let m = crate::eval::ModelOptions {
             checkpoint: t.out.clone(),
-            decode: common::rollout::Decode::Greedy,
+            decode: policy::rollout::Decode::Greedy,
             augment: false,
             seed: 0,
             chunk: None,

@@ -5,16 +5,16 @@
 /// MB that every step allocates went to mmap and back to the OS, so every
 /// step paid page faults, page zeroing and TLB shootdowns (measured: pdp80
 /// training 14.0 -> 15.0 instances/s, pdp80 rollouts 58 -> 63); `main` also
-/// turns mimalloc's purging off (see `common::allocator`).
+/// turns mimalloc's purging off (see `policy::allocator`).
 #[global_allocator]
-static GLOBAL: common::allocator::MiMalloc = common::allocator::MiMalloc;
+static GLOBAL: policy::allocator::MiMalloc = policy::allocator::MiMalloc;
 
 use anyhow::Result;
-use clap::{Parser, Subcommand};
-use common::ProblemClass;
-use common::model::Backend;
-use common::rollout::Decode;
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use learner::eval::{EvalOptions, ModelOptions, SolverKind};
+use policy::Backend;
+use policy::rollout::Decode;
+use problem::ProblemClass;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -168,8 +168,10 @@ enum Command {
 }
 
 fn main() -> Result<()> {
-    common::allocator::keep_freed_memory();
-    let cli = Cli::parse();
+    policy::allocator::keep_freed_memory();
+    // The server flags' --help defaults come from the configuration's.
+    let matches = learner::config::with_defaults(Cli::command()).get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let Some(command) = cli.command else {
         return serve(&cli.serve);
     };
@@ -234,8 +236,8 @@ fn main() -> Result<()> {
             learner::report::run(&o)?;
         }
         Command::Export { checkpoint, out, f32 } => {
-            let device = common::model::Backend::Flex.device().map_err(anyhow::Error::msg)?;
-            common::train::export_policy(&checkpoint, &out, !f32, &device)?;
+            let device = policy::Backend::Flex.device().map_err(anyhow::Error::msg)?;
+            training::export_policy(&checkpoint, &out, !f32, &device)?;
             let bytes = std::fs::metadata(out.join("model.bpk"))?.len();
             println!(
                 "wrote {} ({:.1} MB of {} weights)",

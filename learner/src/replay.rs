@@ -4,13 +4,13 @@
 
 use crate::config::ServeConfig;
 use anyhow::{Context, Result, bail};
-use common::actor_batch::ActorBatch;
-use common::model::Backend;
-use common::runlog::{Recovered, read};
-use common::train::{Learner, Trajectories};
-use common::wire::batch_from_wire;
+use policy::Backend;
+use policy::sampling::ActorBatch;
+use runlog::{Recovered, read};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use training::{Learner, Trajectories};
+use transport::wire::batch_from_wire;
 
 #[derive(Clone, Debug, clap::Args)]
 pub struct ReplayOptions {
@@ -319,7 +319,7 @@ pub fn write_plots(dir: &Path, r: &Recovered) -> Result<Vec<PathBuf>> {
         let Some(route) = &e.route else { continue };
         let coords: Vec<(f64, f64)> = route.coords.chunks_exact(2).map(|c| (c[0], c[1])).collect();
         let tour: Vec<usize> = route.tour.iter().map(|&v| v as usize).collect();
-        let title = match common::scene::gap_percent(route) {
+        let title = match runlog::scene::gap_percent(route) {
             Some(g) => format!(
                 "{} at step {}: cost {:.4}, gap {g:.2} %",
                 route.instance, e.step, route.cost

@@ -7,8 +7,8 @@
 use crate::eval::{EvalOptions, EvalSummary, ModelOptions, SolverKind};
 use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
-use common::model::Backend;
-use common::rollout::Decode;
+use policy::Backend;
+use policy::rollout::Decode;
 use serde::Deserialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

@@ -70,11 +70,11 @@ fn every_shipped_policy_gives_the_greedy_gap_the_readme_states() {
             .unwrap();
         let text = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
         assert!(o.status.success(), "{class}: {text}");
-        let insts = common::data::read_instances(&data).unwrap().items;
-        let lines = common::data::read_solutions(out.path()).unwrap().strict().unwrap();
+        let insts = problem::data::read_instances(&data).unwrap().items;
+        let lines = problem::data::read_solutions(out.path()).unwrap().strict().unwrap();
         assert_eq!(lines.len(), insts.len(), "{class}");
         for (i, l) in insts.iter().zip(&lines) {
-            common::tour::checked_cost(i, &l.tour).unwrap_or_else(|e| panic!("{class} {}: {e}", i.name));
+            problem::tour::checked_cost(i, &l.tour).unwrap_or_else(|e| panic!("{class} {}: {e}", i.name));
         }
         let measured: f64 = text
             .lines()

@@ -39,12 +39,12 @@ fn exact_eval_matches_references_and_writes_feasible_lines() {
     let gap_line = t.lines().find(|l| l.starts_with("mean gap")).unwrap();
     let gap: f64 = gap_line.split_whitespace().nth(2).unwrap().parse().unwrap();
     assert!(gap.abs() < 1e-4, "{gap_line}");
-    let insts = common::data::read_instances(&data).unwrap().items;
-    let lines = common::data::read_solutions(&out).unwrap().strict().unwrap();
+    let insts = problem::data::read_instances(&data).unwrap().items;
+    let lines = problem::data::read_solutions(&out).unwrap().strict().unwrap();
     assert_eq!(lines.len(), 100);
     for (i, l) in insts.iter().zip(&lines) {
         assert_eq!(i.name, l.name);
-        let cost = common::tour::checked_cost(i, &l.tour).unwrap();
+        let cost = problem::tour::checked_cost(i, &l.tour).unwrap();
         assert!((cost - l.cost).abs() < 1e-12);
         assert!(l.time_s >= 0.0);
     }
@@ -287,7 +287,7 @@ fn train_then_eval_with_the_model_solver() {
     // A setting no flag gives keeps the checkpoint's (--symmetries 8 above).
     assert_eq!(state["optim"]["symmetries"].as_u64(), Some(8), "{state}");
     let data = data_dir().join("pdp10-cluster-v.jsonl");
-    let insts = common::data::read_instances(&data).unwrap().items;
+    let insts = problem::data::read_instances(&data).unwrap().items;
     for decode in [
         ["--decode", "greedy", "--augment", "1"],
         ["--decode", "sample:16", "--augment", "8"],
@@ -308,9 +308,9 @@ fn train_then_eval_with_the_model_solver() {
         let o = learner(&args);
         assert!(o.status.success(), "{}", text(&o));
         assert!(text(&o).contains("over 100 instances with a reference"), "{}", text(&o));
-        let lines = common::data::read_solutions(&out).unwrap().strict().unwrap();
+        let lines = problem::data::read_solutions(&out).unwrap().strict().unwrap();
         for (i, l) in insts.iter().zip(&lines) {
-            assert!((common::tour::checked_cost(i, &l.tour).unwrap() - l.cost).abs() < 1e-9);
+            assert!((problem::tour::checked_cost(i, &l.tour).unwrap() - l.cost).abs() < 1e-9);
         }
     }
     let fails_with = |extra: &[&str], needle: &str| {
@@ -398,18 +398,18 @@ augment = 8
         "{md}"
     );
     let refs: std::collections::HashMap<String, f64> =
-        common::data::read_references(&dir.path().join("pdp10-cluster-v.ref.jsonl"))
+        problem::data::read_references(&dir.path().join("pdp10-cluster-v.ref.jsonl"))
             .unwrap()
             .items
             .into_iter()
             .map(|r| (r.name, r.cost))
             .collect();
-    let insts = common::data::read_instances(&data).unwrap().items;
+    let insts = problem::data::read_instances(&data).unwrap().items;
     let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
     let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
     assert_eq!(rows.len(), 3, "{csv}");
     for row in &rows {
-        let lines = common::data::read_solutions(&out.join(row[7]))
+        let lines = problem::data::read_solutions(&out.join(row[7]))
             .unwrap()
             .strict()
             .unwrap();
@@ -418,7 +418,7 @@ augment = 8
         let mut gap = 0.0;
         let mut time = 0.0;
         for (inst, l) in insts.iter().zip(&lines) {
-            let c = common::tour::checked_cost(inst, &l.tour).expect("feasible");
+            let c = problem::tour::checked_cost(inst, &l.tour).expect("feasible");
             assert!((c - l.cost).abs() < 1e-9);
             cost += c / 12.0;
             gap += 100.0 * (c - refs[&l.name]) / refs[&l.name] / 12.0;
@@ -474,7 +474,7 @@ fn eval_plots_every_route_and_an_f16_export_decodes_alike() {
             p(&plots),
         ]);
         assert!(o.status.success(), "{}", text(&o));
-        let lines = common::data::read_solutions(&out).unwrap().strict().unwrap();
+        let lines = problem::data::read_solutions(&out).unwrap().strict().unwrap();
         costs.push(lines.iter().map(|l| l.cost).sum::<f64>() / 5.0);
     }
     // f16 weights move a random model's greedy tours little (a trained one: see the README).

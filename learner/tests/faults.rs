@@ -4,7 +4,6 @@
 //! bound can be asserted exactly.
 
 mod support;
-use common::actor_batch::RejectReason;
 use proto::v1;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -12,6 +11,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use support::attack;
 use support::procs::*;
+use transport::intake::RejectReason;
 
 /// One test at a time: each keeps both cores busy.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -55,7 +55,7 @@ fn a_flooding_client_meets_backpressure_and_the_run_goes_on() {
 /// Trained batches from `actor` in the log at `log` (read while the learner
 /// writes it: every finished step is readable).
 fn trained_from(log: &Path, actor: u32) -> usize {
-    common::runlog::read(log).map_or(0, |r| {
+    runlog::read(log).map_or(0, |r| {
         r.episodes
             .iter()
             .filter(|e| e.batch.as_ref().is_some_and(|b| b.actor_id == actor))
@@ -139,18 +139,19 @@ fn the_fault_suite_one_run_survives_every_fault_and_accounts_for_everything() {
         trained_from(&first_log, 5) > 0
     });
     signal(remote.child.id(), "-STOP");
-    std::thread::sleep(Duration::from_millis(300));
-    // What was on its way when it stopped is trained on within a few steps.
-    std::thread::sleep(Duration::from_secs(3));
-    let (steps_then, frozen) = (metrics(dir.path()).len(), trained_from(&first_log, 5));
-    wait_steps(dir.path(), steps_then + 8);
-    assert_eq!(trained_from(&first_log, 5), frozen, "a stopped actor kept delivering");
+    // What was on its way when it stopped is trained on within a few steps;
+    // from then on its count must stand still while training goes on.
+    wait_until("a stopped actor to stop delivering", Duration::from_secs(60), || {
+        let (steps_then, frozen) = (metrics(dir.path()).len(), trained_from(&first_log, 5));
+        wait_steps(dir.path(), steps_then + 8);
+        trained_from(&first_log, 5) == frozen
+    });
     // Its stream is still open, so it is granted credit it never uses: written off.
     wait_until(
         "the stopped actor's credit written off",
         Duration::from_secs(60),
         || {
-            common::runlog::read(&first_log)
+            runlog::read(&first_log)
                 .is_ok_and(|l| l.events.iter().any(|e| e.kind == "credit_expired" && e.actor_id == 5))
         },
     );
@@ -173,7 +174,10 @@ fn the_fault_suite_one_run_survives_every_fault_and_accounts_for_everything() {
     let (checkpointed, logged) = (checkpoint_step(dir.path()), metrics(dir.path()).len() as u64);
     let lost = logged - checkpointed;
     assert!(lost <= 5, "{lost} steps after the checkpoint: more than one interval");
-    std::thread::sleep(Duration::from_millis(500));
+    // The same command binds the same port again: wait until the kernel has let it go.
+    wait_until("the killed learner's port freed", Duration::from_secs(30), || {
+        std::net::TcpListener::bind(("127.0.0.1", port.parse::<u16>().unwrap())).is_ok()
+    });
     let mut l = learner(dir.path(), &run, &command);
     l.wait_for("resumed", Duration::from_secs(60));
     let second_log = dir.path().join(format!("run-from-step-{checkpointed}.mcap"));
@@ -252,7 +256,7 @@ fn the_fault_suite_one_run_survives_every_fault_and_accounts_for_everything() {
     let steps: Vec<u64> = m.iter().map(|r| u(r, "step")).collect();
     assert_eq!(steps, (1..=u(&s, "steps")).collect::<Vec<_>>());
     assert!(m.iter().all(|r| u(r, "version") == u(r, "step")));
-    let resumed = common::runlog::read(&second_log).unwrap();
+    let resumed = runlog::read(&second_log).unwrap();
     assert_eq!(resumed.metrics[0].version, checkpointed + 1);
     let e = resumed
         .events
@@ -264,7 +268,7 @@ fn the_fault_suite_one_run_survives_every_fault_and_accounts_for_everything() {
         "{}",
         e.text
     );
-    let killed = common::runlog::read(&first_log).unwrap();
+    let killed = runlog::read(&first_log).unwrap();
     assert!(killed.metrics.len() as u64 >= logged, "the killed run's log lost steps");
 
     // Every trajectory received is accounted for, per reason, from the log alone.

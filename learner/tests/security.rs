@@ -81,7 +81,7 @@ fn grpc_with_a_token_refuses_other_callers_and_counts_them() {
     let s = summary(dir.path());
     assert_eq!(u(&s, "steps"), 5, "{s}");
     assert_eq!(u(&s["refused_messages"], "unauthenticated"), 3, "{s}");
-    let r = common::runlog::read(&dir.path().join("run.mcap")).unwrap();
+    let r = runlog::read(&dir.path().join("run.mcap")).unwrap();
     assert!(
         r.events
             .iter()

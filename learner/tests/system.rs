@@ -1,15 +1,15 @@
 //! The actor-learner system as users run it: a learner process and actor
 //! processes, over shared memory and over gRPC on 127.0.0.1, bounded in time.
 
-use common::Instance;
-use common::actor_batch::RejectReason;
-use common::model::{Backend, PolicyConfig};
-use common::train::{Learner, OptimConfig, train_single_process};
+use policy::{Backend, PolicyConfig};
+use problem::Instance;
 use proto::v1;
 use std::path::Path;
 use std::process::Command;
 use std::sync::Mutex;
-use std::time::Duration;
+use std::time::{Duration, Instant};
+use training::{Learner, OptimConfig, train_single_process};
+use transport::intake::RejectReason;
 
 mod support;
 use support::procs::*;
@@ -91,7 +91,7 @@ fn two_actors(transport: &str) {
 /// of the first validation instance and a Foxglove scene of it, and
 /// `learner replay --plot` draws the curves and each route.
 fn check_routes_and_plots(dir: &Path) {
-    let r = common::runlog::read(&dir.join("run.mcap")).unwrap();
+    let r = runlog::read(&dir.join("run.mcap")).unwrap();
     let steps: Vec<u64> = r.evals.iter().map(|e| e.step).collect();
     assert_eq!(steps, vec![10, 20]);
     assert_eq!(r.scenes.len(), r.evals.len());
@@ -101,7 +101,7 @@ fn check_routes_and_plots(dir: &Path) {
         let n = xy.len() / 2;
         let inst = Instance::new(route.instance.clone(), xy[0], &xy[1..=n], &xy[n + 1..]).unwrap();
         let tour: Vec<usize> = route.tour.iter().map(|&v| v as usize).collect();
-        let cost = common::tour::checked_cost(&inst, &tour).expect("a feasible route");
+        let cost = problem::tour::checked_cost(&inst, &tour).expect("a feasible route");
         assert!((cost - route.cost).abs() < 1e-4, "{cost} vs {}", route.cost);
         assert!(route.reference > 0.0 && route.cost >= route.reference - 1e-6);
         let entity = &scene.entities[0];
@@ -320,12 +320,12 @@ fn supervised_actors_restart_sigterm_checkpoints_and_resume_continues() {
     assert!(u(&s, "actor_restarts") >= 1, "{s}");
     let steps = u(&s, "steps");
     assert_eq!(checkpoint_step(dir.path()), steps, "the checkpoint is the last step");
-    // The supervised actor went with the learner.
-    std::thread::sleep(Duration::from_millis(500));
-    assert!(
-        !Path::new(&format!("/proc/{second}")).exists(),
-        "actor {second} outlived the learner"
-    );
+    // The supervised actor went with the learner (it may take a moment to exit).
+    let gone_by = Instant::now() + Duration::from_secs(10);
+    while Path::new(&format!("/proc/{second}")).exists() {
+        assert!(Instant::now() < gone_by, "actor {second} outlived the learner by 10 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
 
     let target = (steps + 3).to_string();
     let mut l = learner(dir.path(), &run, &["--actors", "1", "--resume", "--max-steps", &target]);
@@ -388,7 +388,6 @@ fn an_actor_waits_for_a_restarted_learner_and_joins_it() {
     wait_steps(dir.path(), 4);
     signal(l.child.id(), "-KILL");
     let _ = l.finish(Duration::from_secs(10));
-    std::thread::sleep(Duration::from_millis(500));
     let resumed_at = checkpoint_step(dir.path());
     let logged = metrics(dir.path()).len() as u64;
     let target = (resumed_at + 4).to_string();
@@ -399,7 +398,7 @@ fn an_actor_waits_for_a_restarted_learner_and_joins_it() {
     // log names the one it continues; metrics.jsonl has each step once.
     let lost = logged - resumed_at;
     assert!(lost <= 2, "more than one checkpoint interval lost: {lost}");
-    let r = common::runlog::read(&dir.path().join(format!("run-from-step-{resumed_at}.mcap"))).unwrap();
+    let r = runlog::read(&dir.path().join(format!("run-from-step-{resumed_at}.mcap"))).unwrap();
     let e = r.events.iter().find(|e| e.kind == "resumed").expect("a resumed event");
     assert!(
         e.text.contains("run.mcap") && e.text.contains(&format!("{lost} later steps")),
@@ -408,7 +407,7 @@ fn an_actor_waits_for_a_restarted_learner_and_joins_it() {
     );
     let steps: Vec<u64> = metrics(dir.path()).iter().map(|m| u(m, "step")).collect();
     assert_eq!(steps, (1..=resumed_at + 4).collect::<Vec<_>>());
-    let killed = common::runlog::read(&dir.path().join("run.mcap")).unwrap();
+    let killed = runlog::read(&dir.path().join("run.mcap")).unwrap();
     assert!(killed.truncated.is_some() && killed.metrics.len() as u64 >= logged);
     let (ok, text) = a.finish(Duration::from_secs(20));
     assert!(
@@ -471,7 +470,7 @@ fn an_unwritable_checkpoint_dir_does_not_stop_training() {
     assert!(state.unwrap().contains("\"step\": 4"), "{text}");
     assert!(text.contains("the final checkpoint went to"), "{text}");
     assert_eq!(u(&summary(dir.path()), "steps"), 4);
-    let r = common::runlog::read(&dir.path().join("run.mcap")).unwrap();
+    let r = runlog::read(&dir.path().join("run.mcap")).unwrap();
     let failed = r.events.iter().filter(|e| e.kind == "checkpoint_failed").count();
     assert!(failed >= 2, "{:?}", r.events);
 }
@@ -537,12 +536,12 @@ fn a_run_started_from_an_exported_policy_continues_its_steps_with_a_fresh_optimi
         ..OptimConfig::default()
     };
     let device = Backend::Flex.device().unwrap();
-    let class: common::ProblemClass = "pdp10-cluster".parse().unwrap();
+    let class: problem::ProblemClass = "pdp10-cluster".parse().unwrap();
     let mut trained = Learner::new(&cfg, optim.clone(), 7, &device);
     train_single_process(&mut trained, class, 16, 3, |_| {});
     trained.save(&full).unwrap();
     // f32, so that the only difference from resuming `full` is the optimiser.
-    common::train::export_policy(&full, &policy, false, &device).unwrap();
+    training::export_policy(&full, &policy, false, &device).unwrap();
 
     let run = format!("t-init-{}", std::process::id());
     let policy_arg = policy.to_str().unwrap();
@@ -552,7 +551,7 @@ fn a_run_started_from_an_exported_policy_continues_its_steps_with_a_fresh_optimi
     let steps: Vec<u64> = m.iter().map(|r| r["step"].as_u64().unwrap()).collect();
     assert_eq!(steps, vec![4, 5], "the step count continues the policy's");
     let system: Vec<f64> = m.iter().map(|r| r["loss"].as_f64().unwrap()).collect();
-    let r = common::runlog::read(&log.join("run-from-step-3.mcap")).unwrap();
+    let r = runlog::read(&log.join("run-from-step-3.mcap")).unwrap();
     let e = r
         .events
         .iter()

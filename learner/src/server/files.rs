@@ -3,9 +3,9 @@
 //! checkpoint that survives an unwritable log dir.
 
 use anyhow::{Context, Result};
-use common::train::Learner;
 use std::path::PathBuf;
 use std::time::Duration;
+use training::Learner;
 
 /// The newest MCAP log in `dir`, if any.
 pub(super) fn newest_log(dir: &std::path::Path) -> Option<PathBuf> {

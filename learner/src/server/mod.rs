@@ -8,21 +8,21 @@
 use crate::config::ServeConfig;
 use crate::supervisor::Supervisor;
 use anyhow::{Context, Result, bail};
-use common::actor_batch::{Accounting, Assembler, Offer, RejectReason};
-use common::model::Backend;
-use common::rollout::{Decode, rollouts_per_instance};
-use common::runlog::RunLog;
-use common::train::{Learner, StepStats, Trajectories};
-use common::transport::{Hub, Inbound, grpc, ipc, unique_id, weights_message};
-use common::wire::{batch_from_wire, batch_to_wire, model_to_wire};
 use indicatif::{ProgressBar, ProgressStyle};
+use policy::Backend;
+use policy::rollout::{Decode, rollouts_per_instance};
 use proto::v1;
+use runlog::RunLog;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use training::{Learner, StepStats, Trajectories};
+use transport::intake::{Accounting, Assembler, Offer, RejectReason};
+use transport::wire::{batch_from_wire, batch_to_wire, model_to_wire};
+use transport::{Hub, Inbound, grpc, ipc, unique_id, weights_message};
 
 mod files;
 mod refusals;

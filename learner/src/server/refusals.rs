@@ -2,9 +2,9 @@
 //! stderr and a `refused` event in the MCAP log for each reason that saw new
 //! ones since the last look, so a flood of garbage costs one event per step.
 
-use common::transport::{Hub, Refusal};
 use proto::v1;
 use std::collections::BTreeMap;
+use transport::{Hub, Refusal};
 
 /// How many of each reason the log has heard of already.
 #[derive(Default)]

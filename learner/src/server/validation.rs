@@ -3,19 +3,19 @@
 //! route of the set's first instance for plots and Foxglove.
 
 use anyhow::Result;
-use common::data::read_instances;
-use common::model::Backend;
-use common::rollout::Decode;
-use common::train::Learner;
 use indicatif::ProgressBar;
+use policy::Backend;
+use policy::rollout::Decode;
+use problem::data::read_instances;
 use proto::v1;
 use std::path::PathBuf;
 use std::time::Instant;
+use training::Learner;
 
 /// The validation set and its reference costs (FILE.ref.jsonl beside it, when there).
 pub(super) struct Validation {
     path: PathBuf,
-    instances: Vec<common::Instance>,
+    instances: Vec<problem::Instance>,
     refs: std::collections::HashMap<String, f64>,
 }
 
@@ -23,7 +23,7 @@ impl Validation {
     pub(super) fn read(path: &std::path::Path) -> Result<Self> {
         let instances = read_instances(path)?.strict()?;
         let refs = match crate::eval::sibling_refs(path) {
-            Some(r) => common::data::read_references(&r)?
+            Some(r) => problem::data::read_references(&r)?
                 .strict()?
                 .into_iter()
                 .map(|x| (x.name, x.cost))
@@ -53,7 +53,7 @@ impl Validation {
         let n = recs.len().max(1) as f64;
         let gaps: Vec<f64> = recs
             .iter()
-            .filter_map(|r| self.refs.get(&r.name).map(|&c| common::tour::gap_percent(r.cost, c)))
+            .filter_map(|r| self.refs.get(&r.name).map(|&c| problem::tour::gap_percent(r.cost, c)))
             .collect();
         v1::EvalResult {
             step: learner.step,

@@ -2,11 +2,11 @@
 //! sent over real connections, and the status each call got back.
 
 use super::procs::{batch, tokio_stream};
-use common::actor_batch::RejectReason;
 use prost::bytes::{Buf, BufMut};
 use proto::v1;
 use proto::v1::learner_client::LearnerClient;
 use tonic::codec::{Codec, DecodeBuf, Decoder, EncodeBuf, Encoder};
+use transport::intake::RejectReason;
 
 /// Batches that decode but fail the learner's checks, each with the reason
 /// it must be counted under. One honest batch follows them in the test.

@@ -11,32 +11,31 @@ use std::time::{Duration, Instant};
 /// A small, fast model; every test's processes share it.
 pub const MODEL: &str = r#"{"n_layers":2,"d_model":32,"n_heads":4,"d_ff":64}"#;
 
+/// The `actor` binary beside the learner's. `cargo test --workspace` (the
+/// README's test command) builds it; `cargo test -p learner` alone neither
+/// builds nor refreshes another package's binary, and a stale actor would
+/// test old code, so a missing or older one stops the test with what to run.
 pub fn actor_bin() -> PathBuf {
-    static BUILT: std::sync::Once = std::sync::Once::new();
     let path = Path::new(env!("CARGO_BIN_EXE_learner")).with_file_name("actor");
-    // `cargo test -p learner` alone neither builds nor refreshes the other
-    // package's binary, and a stale actor would test old code: rebuild it
-    // when a source it is made of is newer (`cargo test --workspace` has
-    // built it already, and then nothing happens here).
     let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let newest_source = ["actor/src", "common/src", "proto"]
-        .iter()
-        .flat_map(|d| walk(&root.join(d)))
-        .filter_map(|f| modified(&f))
-        .max();
-    let stale = modified(&path) < newest_source;
-    BUILT.call_once(|| {
-        if !stale {
-            return;
-        }
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let ok = Command::new(cargo)
-            .args(["build", "-q", "-p", "actor"])
-            .status()
-            .unwrap();
-        assert!(ok.success() && path.is_file(), "cannot build the actor binary");
-    });
+    // What the actor is built from (not the other crates, tests or benches).
+    let newest_source = [
+        "actor/src",
+        "common/problem/src",
+        "common/policy/src",
+        "common/transport/src",
+        "proto",
+    ]
+    .iter()
+    .flat_map(|d| walk(&root.join(d)))
+    .filter_map(|f| modified(&f))
+    .max();
+    assert!(
+        path.is_file() && modified(&path) >= newest_source,
+        "{} is missing or older than its sources: run `cargo build -p actor` (or `cargo test --workspace`, which builds it)",
+        path.display()
+    );
     path
 }
 
@@ -231,16 +230,16 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
 
 /// One honest-looking batch of `count` pdp10 instances: tours that visit all
 /// pickups, then all deliveries, with their true costs.
-pub fn batch(run: &str, count: usize) -> (Vec<common::Instance>, proto::v1::TrajectoryBatch) {
-    let insts: Vec<common::Instance> =
-        common::Generator::new(common::ProblemClass::new(5, common::Distribution::Cluster), 99)
+pub fn batch(run: &str, count: usize) -> (Vec<problem::Instance>, proto::v1::TrajectoryBatch) {
+    let insts: Vec<problem::Instance> =
+        problem::Generator::new(problem::ProblemClass::new(5, problem::Distribution::Cluster), 99)
             .take(count)
             .collect();
     let tour: Vec<usize> = (1..=10).collect();
     let rollouts = insts
         .iter()
         .flat_map(|i| {
-            let cost = common::tour::tour_cost(i, &tour);
+            let cost = problem::tour::tour_cost(i, &tour);
             (0..5).map(move |_| proto::v1::Rollout {
                 actions: (1..=10).collect(),
                 behaviour_log_prob: -3.0,
@@ -318,7 +317,7 @@ pub fn accounting_holds(dir: &Path) -> proto::v1::Accounting {
 
 /// The same for the log at `log` (a resumed run's `run-from-step-N.mcap`).
 pub fn accounting_holds_in(log: &Path) -> proto::v1::Accounting {
-    let r = common::runlog::read(log).unwrap();
+    let r = runlog::read(log).unwrap();
     let a = r
         .events
         .iter()

@@ -1,0 +1,136 @@
+//! The exact DP against brute force and the shared optima; the heuristic's
+//! feasibility and its bound by the nearest-neighbour tour on every shared file.
+
+mod support;
+
+use problem::solver::{ExactSolver, HeuristicSolver, local_search, nearest_neighbour};
+use problem::{Distribution, Generator, Instance, ProblemClass, check_tour, tour_cost};
+
+/// Minimum over every feasible order, by depth-first enumeration.
+fn brute_force(inst: &Instance) -> f64 {
+    fn go(inst: &Instance, tour: &mut Vec<usize>, used: &mut [bool], best: &mut f64) {
+        let n = inst.n_pairs();
+        if tour.len() == 2 * n {
+            *best = best.min(tour_cost(inst, tour));
+            return;
+        }
+        for v in 1..=2 * n {
+            if !used[v] && (v <= n || used[v - n]) {
+                used[v] = true;
+                tour.push(v);
+                go(inst, tour, used, best);
+                tour.pop();
+                used[v] = false;
+            }
+        }
+    }
+    let mut best = f64::INFINITY;
+    go(inst, &mut Vec::new(), &mut vec![false; inst.n_nodes()], &mut best);
+    best
+}
+
+#[test]
+fn dp_equals_brute_force_for_small_n() {
+    let dp = ExactSolver::default();
+    for n in 1..=4 {
+        for dist in Distribution::ALL {
+            for inst in Generator::new(ProblemClass::new(n, dist), 1000 + n as u64).take(25) {
+                let sol = dp.solve(&inst).unwrap();
+                check_tour(&inst, &sol.tour).unwrap();
+                let bf = brute_force(&inst);
+                assert!(
+                    (sol.cost - bf).abs() < 1e-12,
+                    "{}: dp {} brute force {bf}",
+                    inst.name,
+                    sol.cost
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn dp_reproduces_the_shared_optima() {
+    let dp = ExactSolver::default();
+    for class in ["pdp10-cluster", "pdp10-uniform", "pdp20-cluster", "pdp20-uniform"] {
+        let (insts, refs) = support::shared_set(class);
+        for (inst, r) in insts.iter().zip(&refs) {
+            assert_eq!(inst.name, r.name);
+            assert_eq!(r.optimal, Some(true));
+            let sol = dp.solve(inst).unwrap();
+            assert!(
+                (sol.cost - r.cost).abs() < 1e-6,
+                "{}: dp {} reference {}",
+                inst.name,
+                sol.cost,
+                r.cost
+            );
+        }
+    }
+}
+
+#[test]
+fn heuristic_is_feasible_and_never_worse_than_nearest_neighbour_on_every_shared_file() {
+    for (class, _) in support::CLASSES {
+        let (insts, refs) = support::shared_set(class);
+        let mut gap = 0.0;
+        for (inst, r) in insts.iter().zip(&refs) {
+            // Few rounds keep the test quick; the NN bound holds for any number.
+            let sol = HeuristicSolver {
+                iterations: Some(20),
+                seed: 1,
+            }
+            .solve(inst);
+            check_tour(inst, &sol.tour).unwrap_or_else(|e| panic!("{}: {e}", inst.name));
+            assert!((tour_cost(inst, &sol.tour) - sol.cost).abs() < 1e-12);
+            let nn = tour_cost(inst, &nearest_neighbour(inst));
+            assert!(
+                sol.cost <= nn + 1e-12,
+                "{}: heuristic {} > nearest neighbour {nn}",
+                inst.name,
+                sol.cost
+            );
+            // The references are optimal (pdp10/20) or best known: a heuristic
+            // may tie them, but beating an optimum would mean a cost bug.
+            if r.optimal == Some(true) {
+                assert!(
+                    sol.cost >= r.cost - 1e-6,
+                    "{}: {} below the optimum {}",
+                    inst.name,
+                    sol.cost,
+                    r.cost
+                );
+            }
+            gap += (sol.cost - r.cost) / r.cost;
+        }
+        eprintln!("{class}: heuristic mean gap {:.3} %", 100.0 * gap / insts.len() as f64);
+    }
+}
+
+#[test]
+fn local_search_keeps_feasibility_from_random_feasible_starts() {
+    // Random feasible starts (a shuffled pickup order, each delivery placed at a
+    // random later position) exercise moves the constructions rarely trigger.
+    let mut rng = problem::rng::Pcg64::seed(7);
+    for n in 1..=30 {
+        for inst in Generator::new(ProblemClass::new(n, Distribution::Uniform), n as u64).take(5) {
+            let mut tour: Vec<usize> = Vec::new();
+            let mut pickups: Vec<usize> = (1..=n).collect();
+            for i in (1..n).rev() {
+                let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+                pickups.swap(i, j);
+            }
+            for p in pickups {
+                let at = (rng.next_u64() % (tour.len() as u64 + 1)) as usize;
+                tour.insert(at, p);
+                let after = at + 1 + (rng.next_u64() % (tour.len() - at) as u64) as usize;
+                tour.insert(after, p + n);
+            }
+            check_tour(&inst, &tour).unwrap();
+            let before = tour_cost(&inst, &tour);
+            let improved = local_search(&inst, &tour);
+            check_tour(&inst, &improved).unwrap_or_else(|e| panic!("{}: {e}", inst.name));
+            assert!(tour_cost(&inst, &improved) <= before + 1e-12);
+        }
+    }
+}

@@ -1,0 +1,758 @@
+//! The learner step: POMO's shared-baseline REINFORCE on teacher-forced
+//! log-probabilities, with Adam, and checkpoints that resume exactly
+//! (written and read in [`checkpoint`]).
+
+use burn::module::Module;
+use burn::optim::{GradientsAccumulator, GradientsParams, ModuleOptimizer, grad_clipping::GradientClippingConfig};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use policy::rollout::{RouteState, decided_steps};
+use policy::{Encoded, Policy, PolicyConfig, PomoStart, Queries};
+use problem::instance::Instance;
+use serde::{Deserialize, Serialize};
+
+mod adam;
+mod checkpoint;
+mod local;
+
+pub use adam::FusedAdam;
+pub use checkpoint::export_policy;
+pub use local::train_single_process;
+
+/// Optimisation settings of the learner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OptimConfig {
+    /// Adam learning rate (paper: 1e-4), before any milestone.
+    pub lr: f64,
+    /// Learner steps at which the rate is multiplied by `lr_gamma` (POMO's
+    /// step schedule, `MultiStepLR`): the update from step s uses
+    /// `lr * lr_gamma^k`, k the number of milestones <= s. Empty: constant.
+    /// The rate follows from the step alone, so a resumed run continues the
+    /// schedule where it stopped.
+    pub lr_milestones: Vec<u64>,
+    /// The factor applied at each milestone (POMO: 0.1).
+    pub lr_gamma: f64,
+    /// Clip the global gradient norm to this value (off by default).
+    pub grad_clip_norm: Option<f32>,
+    /// Weight trajectories from older weights by min(1, pi/mu) (detached).
+    pub importance_weight: bool,
+    /// The teacher-forced pass runs on chunks of instances whose queries x
+    /// nodes (P x T x N per instance, P counting self-imitation's targets)
+    /// stay under this many elements, gradients accumulated: it bounds the
+    /// learner's memory (about 320 bytes per element were measured with the
+    /// default model). Chunks also hold at most 32 instances (larger ones
+    /// were slower), and one runs on each of rayon's threads at a time, so up
+    /// to that many are in memory.
+    pub chunk_elements: usize,
+    /// Train each instance in this many of the unit square's eight symmetries
+    /// (1: as drawn), all their rollouts sharing one baseline: Sym-NCO's
+    /// symmetric baseline (Kim et al. 2022). A batch's instances then come in
+    /// groups of this many, an instance and its copies, and the baseline is
+    /// the mean over the group's `symmetries x n` rollouts instead of the
+    /// instance's n. Every copy has the same optimum, so a copy whose
+    /// rollouts are all worse than its group's is pushed off them even when
+    /// its n starts agree with each other (where POMO's baseline gives them
+    /// no signal). Only symmetries that keep the generator's distribution
+    /// make sense ([`problem::Distribution::symmetries_kept`]).
+    pub symmetries: usize,
+    /// The advantage of each baseline group's best rollout (its leader) is
+    /// multiplied by this (1: POMO as published): Leader Reward (Wang et al.
+    /// 2024). Every figure this project is judged by is a best-of-many one
+    /// (multi-start greedy, sampling, x8), which the mean reward POMO
+    /// maximises does not favour; the leader's advantage is never negative,
+    /// so a larger weight pushes harder towards each instance's best tour.
+    pub leader_weight: f64,
+    /// Weight of a self-imitation term (0: off): the loss adds this times
+    /// -mean log pi(tour*), tour* being each instance's shortest tour over
+    /// multi-start greedy in all eight symmetries (x8), decoded by the
+    /// current weights. The policy is not equivariant, so the eight views
+    /// act as an ensemble that finds tours the instance's own view does not
+    /// sample (pdp10-cluster: greedy x8 0.057 % where 1280 samples of the
+    /// drawn view get 0.688 %); this distils them into that view. It costs
+    /// an x8 greedy decode of every instance in every step.
+    pub self_imitation: f64,
+    /// With [`OptimConfig::self_imitation`] on, tour* is also searched among
+    /// this many sampled tours in each of the eight views (0: greedy only).
+    /// Once the drawn view's own samples beat its x8 greedy tours
+    /// (pdp10-uniform: sample:1280 0.78 %, x8 greedy 1.63 %), greedy targets
+    /// teach it nothing better than it has; sampled ones still can. It costs
+    /// 8 x this many more decoded tours per instance and step.
+    pub imitation_samples: usize,
+    /// With [`OptimConfig::self_imitation`] on, improve each target with the
+    /// heuristic solver's precedence-preserving local search
+    /// ([`problem::solver::local_search`]) before it is imitated. The policy's
+    /// best tours are often a few moves from far better ones (pdp10-uniform
+    /// at step 17235: x8 and 16-sample targets 0.66 % above the heuristic
+    /// solver's tours, 0.03 % after local search; pdp20-uniform 2.6 -> 0.8 %),
+    /// so the term teaches what the policy could not find by itself. The
+    /// policy still proposes every tour (an improvement operator, as a search
+    /// in AlphaZero's policy iteration); the search costs about 1 ms per
+    /// instance at pdp20, against the eight views' decoding.
+    pub imitation_search: bool,
+    /// Weight of a second self-imitation term (0: off): -mean log pi over
+    /// one target per pickup start, for each start the shortest of the same
+    /// decoded tours that begins there (each improved by the search with
+    /// [`OptimConfig::imitation_search`]). Multi-start greedy is the best of
+    /// every start's argmax path, and [`OptimConfig::self_imitation`]'s one
+    /// target per instance teaches only the path of one start
+    /// (pdp20-uniform at step 19632: greedy 6.10 % where sample:1280 reaches
+    /// 1.42 %). Either weight, or both, may be on; the targets' decoding is
+    /// shared, this term costs n times their teacher-forced pass and search.
+    pub imitation_starts: f64,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        OptimConfig {
+            lr: 1e-4,
+            lr_milestones: Vec::new(),
+            lr_gamma: 0.1,
+            grad_clip_norm: None,
+            importance_weight: true,
+            chunk_elements: 1_000_000,
+            symmetries: 1,
+            leader_weight: 1.0,
+            self_imitation: 0.0,
+            imitation_samples: 0,
+            imitation_search: false,
+            imitation_starts: 0.0,
+        }
+    }
+}
+
+impl OptimConfig {
+    /// The learning rate of the update that starts at learner step `step`.
+    pub fn lr_at(&self, step: u64) -> f64 {
+        let passed = self.lr_milestones.iter().filter(|&&m| m <= step).count();
+        self.lr * self.lr_gamma.powi(passed as i32)
+    }
+
+    /// Refuses a schedule that cannot train, naming the field.
+    pub fn check(&self) -> Result<(), String> {
+        if self.lr <= 0.0 || !self.lr.is_finite() {
+            return Err(format!("optim.lr must be a positive number, not {}", self.lr));
+        }
+        if self.lr_gamma <= 0.0 || !self.lr_gamma.is_finite() {
+            return Err(format!(
+                "optim.lr_gamma must be a positive number, not {}",
+                self.lr_gamma
+            ));
+        }
+        if !(1..=8).contains(&self.symmetries) {
+            return Err(format!(
+                "optim.symmetries must be between 1 (none) and 8 (all of the unit square's), not {}",
+                self.symmetries
+            ));
+        }
+        if !(self.leader_weight >= 1.0 && self.leader_weight.is_finite()) {
+            return Err(format!(
+                "optim.leader_weight must be a number >= 1 (1: plain POMO), not {}",
+                self.leader_weight
+            ));
+        }
+        if !(self.self_imitation >= 0.0 && self.self_imitation.is_finite()) {
+            return Err(format!(
+                "optim.self_imitation must be a number >= 0 (0: off), not {}",
+                self.self_imitation
+            ));
+        }
+        if !(self.imitation_starts >= 0.0 && self.imitation_starts.is_finite()) {
+            return Err(format!(
+                "optim.imitation_starts must be a number >= 0 (0: off), not {}",
+                self.imitation_starts
+            ));
+        }
+        let imitating = self.self_imitation > 0.0 || self.imitation_starts > 0.0;
+        if self.imitation_samples > 0 && !imitating {
+            return Err(format!(
+                "optim.imitation_samples = {} needs optim.self_imitation or optim.imitation_starts > 0 \
+                 (it chooses their targets)",
+                self.imitation_samples
+            ));
+        }
+        if self.imitation_search && !imitating {
+            return Err(
+                "optim.imitation_search = true needs optim.self_imitation or optim.imitation_starts > 0 \
+                 (it improves their targets)"
+                    .into(),
+            );
+        }
+        if self.lr_milestones.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(format!(
+                "optim.lr_milestones must be increasing steps, not {:?}",
+                self.lr_milestones
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Trajectories to learn from: `per_instance` rollouts of each instance,
+/// row-major [B, P].
+#[derive(Clone, Debug)]
+pub struct Trajectories<'a> {
+    pub instances: Vec<&'a Instance>,
+    pub per_instance: usize,
+    /// [B * P] tours (2n nodes each).
+    pub actions: Vec<Vec<usize>>,
+    /// [B * P] behaviour log-probabilities (as the actor computed them).
+    pub behaviour_log_prob: Vec<f64>,
+    /// [B * P] tour costs.
+    pub costs: Vec<f64>,
+}
+
+/// What one learner step measured.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepStats {
+    pub step: u64,
+    pub loss: f64,
+    pub mean_cost: f64,
+    /// Mean over instances of the best rollout's cost.
+    pub best_cost: f64,
+    /// Mean importance weight applied (1 when on-policy).
+    pub mean_weight: f64,
+}
+
+/// What [`Learner::gradients`] returns.
+pub struct BatchGradients {
+    pub grads: GradientsParams,
+    /// The batch's loss.
+    pub loss: f64,
+    /// The sum of the importance weights over the batch's trajectories.
+    pub weight_sum: f64,
+}
+
+/// The teacher-forcing contexts of every decided step of every trajectory,
+/// [B, P * T] queries (T decided steps per tour), and the chosen node of each.
+/// The decoder has no recurrent state (its queries depend only on h_first,
+/// h_last and cluster means, its masks on the action prefix), so all steps of
+/// all rollouts go through the network in one batched pass.
+pub fn teacher_forcing(
+    n_pairs: usize,
+    forced_start: bool,
+    per_instance: usize,
+    actions: &[Vec<usize>],
+) -> (Queries, Vec<usize>) {
+    let steps = decided_steps(n_pairs, forced_start);
+    let t = steps.len();
+    let mut q = Queries {
+        per_instance: per_instance * t,
+        ..Queries::default()
+    };
+    let mut chosen = Vec::with_capacity(actions.len() * t);
+    for tour in actions {
+        let mut s = RouteState::new(n_pairs);
+        for (i, &a) in tour.iter().enumerate().take(steps.end) {
+            if i >= steps.start {
+                q.first.push(s.first);
+                q.last.push(s.last);
+                s.push_mask(&mut q.infeasible);
+                chosen.push(a);
+            }
+            s.visit(a);
+        }
+    }
+    (q, chosen)
+}
+
+/// The learner: the policy on an autodiff device, Adam, the step counter and
+/// the run seed. Every random stream of a run derives from (seed, actor,
+/// worker, batch counter), so seed and step are the whole RNG state a
+/// checkpoint needs.
+pub struct Learner {
+    pub model: Policy,
+    optim: ModuleOptimizer,
+    pub config: OptimConfig,
+    pub step: u64,
+    pub seed: u64,
+    device: Device,
+}
+
+impl Learner {
+    /// A fresh learner; `device` is the inner device (autodiff is added here).
+    /// Weights are initialised from `seed`.
+    pub fn new(policy: &PolicyConfig, config: OptimConfig, seed: u64, device: &Device) -> Self {
+        let device = device.clone().autodiff();
+        Learner {
+            model: Policy::init(policy, &device, seed),
+            optim: optimizer(&config),
+            config,
+            step: 0,
+            seed,
+            device,
+        }
+    }
+
+    /// A copy of the current weights on the inner (inference) device.
+    pub fn inference_model(&self) -> Policy {
+        self.model.valid()
+    }
+
+    /// Teacher-forced log pi of each trajectory, [B, P] (autodiff graph attached).
+    pub fn trajectory_log_probs(&self, traj: &Trajectories) -> Tensor<2> {
+        let enc = encode_as_given(&self.model, &traj.instances);
+        self.log_probs_of(&self.model, &enc, traj)
+    }
+
+    /// [`Learner::trajectory_log_probs`] under `model` (the learner's policy
+    /// or a fork of it: the same weights on leaves of their own), from the
+    /// trajectories' instances encoded by it, `enc`.
+    fn log_probs_of(&self, model: &Policy, enc: &Encoded, traj: &Trajectories) -> Tensor<2> {
+        let n = traj.instances[0].n_pairs();
+        let (b, p) = (traj.instances.len(), traj.per_instance);
+        let forced = model.config().pomo_start == PomoStart::Pickups;
+        let (queries, chosen) = teacher_forcing(n, forced, p, &traj.actions);
+        let t = queries.per_instance / p;
+        if t == 0 {
+            // One pair with a forced start: nothing was decided, log pi = 0.
+            return Tensor::zeros([b, p], &self.device);
+        }
+        let out = model.log_probs(enc, &queries);
+        let idx: Vec<i64> = chosen.iter().map(|&c| c as i64).collect();
+        let idx = Tensor::<3, Int>::from_data(TensorData::new(idx, [b, p * t, 1]), &self.device);
+        out.log_probs
+            .gather(2, idx)
+            .reshape([b, p, t])
+            .sum_dim(2)
+            .reshape([b, p])
+    }
+
+    /// POMO's REINFORCE loss with the shared baseline, top to bottom:
+    /// reward = -cost; advantage = reward - mean over the instance's rollouts
+    /// (over its group's, with [`OptimConfig::symmetries`] > 1);
+    /// the leader's advantage (the group's best rollout) times
+    /// [`OptimConfig::leader_weight`];
+    /// w = min(1, pi/mu), detached, for trajectories from older weights;
+    /// loss = -mean(w * advantage * log pi)
+    ///        - self_imitation * mean over instances of log pi(x8 best tour)
+    ///        (the best of greedy and, with `imitation_samples`, sampling;
+    ///        with `imitation_search`, improved by local search)
+    ///        - imitation_starts * mean over instances and pickup starts of
+    ///        log pi(the start's best tour), chosen and searched likewise.
+    /// Returns (loss, w).
+    pub fn loss(&self, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
+        let enc = encode_as_given(&self.model, &traj.instances);
+        self.loss_of(&self.model, &enc, traj)
+    }
+
+    /// [`Learner::loss`] under `model` from its encoding `enc` of the instances
+    /// (see [`Learner::log_probs_of`]).
+    fn loss_of(&self, model: &Policy, enc: &Encoded, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
+        let (b, p) = (traj.instances.len(), traj.per_instance);
+        let log_pi = self.log_probs_of(model, enc, traj);
+        let tensor = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, p]), &self.device);
+        let cost = tensor(traj.costs.iter().map(|&c| c as f32).collect());
+        let reward = cost.neg();
+        let g = self.config.symmetries.max(1);
+        assert_eq!(b % g, 0, "instances come in groups of {g} symmetric copies");
+        let grouped = reward.clone().reshape([b / g, g * p]);
+        let baseline = grouped.mean_dim(1).repeat_dim(1, g * p).reshape([b, p]);
+        let advantage = (reward - baseline) * tensor(leader_factors(&traj.costs, g * p, self.config.leader_weight));
+        let weight = if self.config.importance_weight {
+            let mu = tensor(traj.behaviour_log_prob.iter().map(|&l| l as f32).collect());
+            (log_pi.clone().detach() - mu).exp().clamp_max(1.0)
+        } else {
+            tensor(vec![1.0; b * p])
+        };
+        let loss = (weight.clone() * advantage * log_pi).mean().neg();
+        let (w_best, w_starts) = (self.config.self_imitation, self.config.imitation_starts);
+        if w_best == 0.0 && w_starts == 0.0 {
+            return (loss, weight);
+        }
+        let per_start = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
+        let search = self.config.imitation_search;
+        let nll = |t: &Trajectories| self.log_probs_of(model, enc, t).mean().neg();
+        let mut loss = loss;
+        if w_best > 0.0 {
+            let mut best = per_start.shortest_per_instance();
+            if search {
+                best = best.improved_by_local_search();
+            }
+            loss = loss + nll(&best).mul_scalar(w_best);
+        }
+        if w_starts > 0.0 {
+            let mut starts = per_start;
+            if search {
+                starts = starts.improved_by_local_search();
+            }
+            loss = loss + nll(&starts).mul_scalar(w_starts);
+        }
+        (loss, weight)
+    }
+
+    /// The gradients of [`Learner::loss`] over the batch, computed in chunks
+    /// of instances (each chunk's mean loss weighted by its share of the
+    /// batch, so the chunks' sum is the batch's loss), with the loss and the
+    /// sum of importance weights.
+    pub fn gradients(&self, traj: &Trajectories) -> BatchGradients {
+        let n = traj.instances[0].n_pairs();
+        let (g, _) = self.chunked_gradients(traj.instances.len(), traj.per_instance, n, |model, range| {
+            let part = traj.slice(range);
+            let enc = encode_as_given(model, &part.instances);
+            (self.loss_of(model, &enc, &part), ())
+        });
+        g
+    }
+
+    /// Gradients over a batch of `b` instances (`p` rollouts of `n_pairs`
+    /// pairs each) from `chunk_loss(model, instances)`: a chunk's mean loss
+    /// and importance weights under `model`, plus anything else the chunk
+    /// produced (returned in chunk order).
+    fn chunked_gradients<T: Send>(
+        &self,
+        b: usize,
+        p: usize,
+        n_pairs: usize,
+        chunk_loss: impl Fn(&Policy, std::ops::Range<usize>) -> ((Tensor<1>, Tensor<2>), T) + Sync,
+    ) -> (BatchGradients, Vec<T>) {
+        // Self-imitation's targets go through the teacher-forced pass beside the rollouts.
+        let targets = usize::from(self.config.self_imitation > 0.0)
+            + if self.config.imitation_starts > 0.0 { n_pairs } else { 0 };
+        let per_instance = (p + targets) * (2 * n_pairs) * (2 * n_pairs + 1);
+        let threads = rayon::current_num_threads().max(1);
+        let g = self.config.symmetries.max(1);
+        let chunks = chunk_ranges(b, per_instance, self.config.chunk_elements, threads, g);
+        let mut accumulator = GradientsAccumulator::<Policy>::new();
+        let (mut loss, mut weight_sum, mut extras) = (0.0, 0.0, Vec::with_capacity(chunks.len()));
+        // burn's CPU kernels run on one thread here (burn-flex without its
+        // `rayon` feature: with it and `simd`, pdp20 train and greedy measured
+        // no faster), and so do the fused products, so the chunks
+        // (independent forward and backward passes) run side by side, one per
+        // thread; their gradients are summed in chunk order, so the result
+        // does not depend on which thread finished first.
+        for wave in chunks.chunks(threads) {
+            use rayon::prelude::*;
+            let parts: Vec<(f64, f64, GradientsParams, T)> = wave
+                .par_iter()
+                .map(|range| {
+                    // Fresh leaves with the same parameter ids: chunks sharing
+                    // one leaf would share one autodiff graph and its lock.
+                    let model = self.model.clone().fork(&self.device);
+                    let share = range.len() as f64 / b as f64;
+                    let ((loss, weight), extra) = chunk_loss(&model, range.clone());
+                    let loss = loss.mul_scalar(share);
+                    let (l, w) = (scalar(&loss), scalar(&weight.sum()));
+                    (l, w, GradientsParams::from_grads(loss.backward(), &model), extra)
+                })
+                .collect();
+            for (l, w, grads, extra) in parts {
+                loss += l;
+                weight_sum += w;
+                accumulator.accumulate(&self.model, grads);
+                extras.push(extra);
+            }
+        }
+        let g = BatchGradients {
+            grads: accumulator.grads(),
+            loss,
+            weight_sum,
+        };
+        (g, extras)
+    }
+
+    /// One learner step: [`Learner::gradients`], then Adam.
+    pub fn train_step(&mut self, traj: &Trajectories) -> StepStats {
+        let (b, p) = (traj.instances.len(), traj.per_instance);
+        let forced = self.model.config().pomo_start == PomoStart::Pickups;
+        // A class whose every step is forced (one pair, pickup start) has
+        // nothing to learn: the step is counted and the weights kept.
+        let (loss_value, weight_sum) = if decided_steps(traj.instances[0].n_pairs(), forced).is_empty() {
+            (0.0, (b * p) as f64)
+        } else {
+            let g = self.gradients(traj);
+            self.apply(g)
+        };
+        self.step += 1;
+        self.stats(traj, loss_value, weight_sum)
+    }
+
+    /// Adam on the batch's gradients; returns its loss and weight sum.
+    fn apply(&mut self, g: BatchGradients) -> (f64, f64) {
+        self.model = self
+            .optim
+            .step(self.config.lr_at(self.step), self.model.clone(), g.grads);
+        (g.loss, g.weight_sum)
+    }
+
+    /// A finished step's statistics.
+    fn stats(&self, traj: &Trajectories, loss: f64, weight_sum: f64) -> StepStats {
+        let (b, p) = (traj.instances.len(), traj.per_instance);
+        let best: f64 = traj
+            .costs
+            .chunks(p)
+            .map(|c| c.iter().cloned().fold(f64::INFINITY, f64::min))
+            .sum();
+        StepStats {
+            step: self.step,
+            loss,
+            mean_cost: traj.costs.iter().sum::<f64>() / (b * p) as f64,
+            best_cost: best / b as f64,
+            mean_weight: weight_sum / (b * p) as f64,
+        }
+    }
+}
+
+/// At most this many instances per chunk of the teacher-forced pass, memory
+/// allowing: larger chunks fall out of the caches (pdp20, batch 256: chunks
+/// of 26 instances trained 129.6 instances/s, of 43 110.6, of 128 105.7).
+const MAX_CHUNK_INSTANCES: usize = 32;
+
+/// The instance ranges of a batch of `b` instances for the teacher-forced
+/// pass: at least `threads` of them (so every thread gets one), and each
+/// small enough that `per_instance` elements per instance stay under
+/// `chunk_elements` and at most [`MAX_CHUNK_INSTANCES`] instances. Ranges
+/// hold whole groups of `group` instances (a baseline's symmetric copies,
+/// which one chunk's loss must see together); `b` is a multiple of it.
+fn chunk_ranges(
+    b: usize,
+    per_instance: usize,
+    chunk_elements: usize,
+    threads: usize,
+    group: usize,
+) -> Vec<std::ops::Range<usize>> {
+    let g = group.max(1);
+    let groups = b / g;
+    let by_memory =
+        (chunk_elements / (per_instance * g).max(1)).clamp(1, (MAX_CHUNK_INSTANCES / g).max(1).min(groups.max(1)));
+    // A multiple of the threads, with sizes that differ by at most one
+    // group, so no thread idles in a wave: measured at pdp20 batch 256,
+    // five chunks on two threads trained 97.5 instances/s, twelve 127.7.
+    let threads = threads.max(1);
+    let parts = groups.div_ceil(by_memory).div_ceil(threads) * threads;
+    policy::rollout::even_ranges(groups, parts)
+        .into_iter()
+        .map(|r| r.start * g..r.end * g)
+        .collect()
+}
+
+/// [B * P] advantage factors: `leader` for the first shortest rollout of each
+/// group of `group` consecutive ones, 1 for the others.
+fn leader_factors(costs: &[f64], group: usize, leader: f64) -> Vec<f32> {
+    let mut f = vec![1.0; costs.len()];
+    if leader != 1.0 {
+        for (k, c) in costs.chunks(group).enumerate() {
+            let best = (0..c.len()).fold(0, |b, i| if c[i] < c[b] { i } else { b });
+            f[k * group + best] = leader as f32;
+        }
+    }
+    f
+}
+
+/// Adam (fused on flex: see [`FusedAdam`]), with the configured gradient clipping.
+fn optimizer(cfg: &OptimConfig) -> ModuleOptimizer {
+    // epsilon 1e-8 as PyTorch's Adam, which the authors trained with.
+    let optim = ModuleOptimizer::from(FusedAdam::new(1e-8));
+    match cfg.grad_clip_norm {
+        Some(norm) => optim.with_grad_clipping(GradientClippingConfig::Norm(norm).init()),
+        None => optim,
+    }
+}
+
+/// `instances` encoded by `model` as given (no symmetry): what the learner trains on.
+fn encode_as_given(model: &Policy, instances: &[&Instance]) -> Encoded {
+    model.encode(instances, &vec![0; instances.len()])
+}
+
+fn scalar<const D: usize>(t: &Tensor<D>) -> f64 {
+    policy::decoder::to_vec(t.clone())[0] as f64
+}
+
+impl<'a> Trajectories<'a> {
+    /// The trajectories of several actor batches (as assembled by the learner).
+    pub fn from_actor_batches(batches: &'a [policy::sampling::ActorBatch]) -> Self {
+        let per_instance = batches.first().map_or(1, |b| b.per_instance);
+        Trajectories {
+            instances: batches.iter().flat_map(|b| b.instances.iter()).collect(),
+            per_instance,
+            actions: batches.iter().flat_map(|b| b.actions.iter().cloned()).collect(),
+            behaviour_log_prob: batches
+                .iter()
+                .flat_map(|b| b.behaviour_log_prob.iter().copied())
+                .collect(),
+            costs: batches.iter().flat_map(|b| b.costs.iter().copied()).collect(),
+        }
+    }
+
+    /// The trajectories of instances `range`.
+    pub fn slice(&self, range: std::ops::Range<usize>) -> Trajectories<'a> {
+        let p = self.per_instance;
+        let rows = range.start * p..range.end * p;
+        Trajectories {
+            instances: self.instances[range].to_vec(),
+            per_instance: p,
+            actions: self.actions[rows.clone()].to_vec(),
+            behaviour_log_prob: self.behaviour_log_prob[rows.clone()].to_vec(),
+            costs: self.costs[rows].to_vec(),
+        }
+    }
+
+    /// The self-imitation targets, one row per pickup start (row s - 1 of an
+    /// instance begins at pickup s, as POMO's rollouts do): the shortest tour
+    /// that begins there among multi-start greedy and, unless `samples` is 0
+    /// ([`OptimConfig::imitation_samples`]), that many sampled tours, in each
+    /// of the eight views, encoded once for both. Sampling draws from a fixed
+    /// seed, so a step's targets do not depend on what ran before it.
+    pub fn imitation_targets(policy: &Policy, instances: &[&'a Instance], samples: usize) -> Self {
+        use policy::rollout::{Decode, decode, encode_for_decoding};
+        let (copies, syms) = eight_views(instances);
+        let parts = encode_for_decoding(policy, &copies, &syms);
+        let decoded = |how| decode(policy, &parts, &copies, how, &mut problem::rng::Pcg64::seed(0));
+        let greedy = decoded(Decode::Greedy);
+        let sampled = (samples > 0).then(|| decoded(Decode::Sample(samples)));
+        let n = instances.first().map_or(0, |i| i.n_pairs());
+        let mut targets = Trajectories {
+            instances: instances.to_vec(),
+            per_instance: n,
+            actions: Vec::with_capacity(instances.len() * n),
+            behaviour_log_prob: Vec::with_capacity(instances.len() * n),
+            costs: Vec::with_capacity(instances.len() * n),
+        };
+        /// Instance `i`'s rollouts in all eight views.
+        fn views(b: &policy::rollout::RolloutBatch, i: usize) -> std::slice::Iter<'_, policy::rollout::Rollout> {
+            let g = 8 * b.per_instance;
+            b.rollouts[i * g..(i + 1) * g].iter()
+        }
+        for i in 0..instances.len() {
+            // Greedy first: a sampled tour replaces it only when shorter.
+            let pool: Vec<&policy::rollout::Rollout> = views(&greedy, i)
+                .chain(sampled.iter().flat_map(|s| views(s, i)))
+                .collect();
+            for start in 1..=n {
+                let best = pool
+                    .iter()
+                    .filter(|r| r.actions[0] == start)
+                    .min_by(|a, b| a.cost.total_cmp(&b.cost))
+                    .expect("multi-start greedy decodes every start");
+                targets.actions.push(best.actions.clone());
+                targets.behaviour_log_prob.push(best.log_prob);
+                targets.costs.push(best.cost);
+            }
+        }
+        targets
+    }
+
+    /// Each instance's shortest row (the first of equals): the one target per
+    /// instance that [`OptimConfig::self_imitation`] teaches.
+    pub fn shortest_per_instance(&self) -> Self {
+        let p = self.per_instance.max(1);
+        let rows: Vec<usize> = self
+            .costs
+            .chunks(p)
+            .enumerate()
+            .map(|(i, c)| i * p + (0..c.len()).fold(0, |b, k| if c[k] < c[b] { k } else { b }))
+            .collect();
+        Trajectories {
+            instances: self.instances.clone(),
+            per_instance: 1,
+            actions: rows.iter().map(|&k| self.actions[k].clone()).collect(),
+            behaviour_log_prob: rows.iter().map(|&k| self.behaviour_log_prob[k]).collect(),
+            costs: rows.iter().map(|&k| self.costs[k]).collect(),
+        }
+    }
+
+    /// Every tour improved by the heuristic solver's local search (never
+    /// longer). The behaviour log-probabilities of the tours it changed become
+    /// NaN: the policy did not decode those, so no importance weight may use them.
+    /// With one row per start ([`Trajectories::imitation_targets`]' layout,
+    /// `per_instance` = n), each row keeps its start: a search that moved the
+    /// first pickup competes for that pickup's row instead.
+    pub fn improved_by_local_search(mut self) -> Self {
+        use rayon::prelude::*;
+        let p = self.per_instance;
+        let n = self.instances.first().map_or(0, |i| i.n_pairs());
+        assert!(p == 1 || p == n, "one tour per instance or one per start, not {p}");
+        let searched: Vec<(usize, Vec<usize>, f64)> = (0..self.actions.len())
+            .into_par_iter()
+            .map(|k| {
+                let inst = self.instances[k / p];
+                let better = problem::solver::local_search(inst, &self.actions[k]);
+                let row = if p == 1 { k } else { k / p * p + better[0] - 1 };
+                let cost = problem::tour_cost(inst, &better);
+                (row, better, cost)
+            })
+            .collect();
+        for (row, tour, cost) in searched {
+            self.keep_if_shorter(row, tour, cost, f64::NAN);
+        }
+        self
+    }
+
+    /// Row `k` becomes (`tour`, `cost`, `log_prob`) if `cost` is lower.
+    fn keep_if_shorter(&mut self, k: usize, tour: Vec<usize>, cost: f64, log_prob: f64) {
+        if cost < self.costs[k] {
+            self.actions[k] = tour;
+            self.costs[k] = cost;
+            self.behaviour_log_prob[k] = log_prob;
+        }
+    }
+
+    pub fn from_rollouts(instances: Vec<&'a Instance>, batch: &policy::rollout::RolloutBatch) -> Self {
+        Trajectories {
+            instances,
+            per_instance: batch.per_instance,
+            actions: batch.rollouts.iter().map(|r| r.actions.clone()).collect(),
+            behaviour_log_prob: batch.rollouts.iter().map(|r| r.log_prob).collect(),
+            costs: batch.rollouts.iter().map(|r| r.cost).collect(),
+        }
+    }
+}
+
+/// Every instance eight times, under each symmetry of the unit square:
+/// (copies, their symmetries).
+fn eight_views<'a>(instances: &[&'a Instance]) -> (Vec<&'a Instance>, Vec<usize>) {
+    let copies: Vec<&Instance> = instances.iter().flat_map(|&i| std::iter::repeat_n(i, 8)).collect();
+    let syms = (0..copies.len()).map(|k| k % 8).collect();
+    (copies, syms)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::chunk_ranges;
+
+    #[test]
+    fn chunk_ranges_cover_the_batch_within_the_memory_bound_and_feed_every_thread() {
+        for (b, per, limit, threads) in [
+            (64, 4200, 1_000_000, 2),
+            (256, 4200, 250_000, 2),
+            (512, 550, 1_000_000, 2),
+            (64, 259_200, 1_000_000, 2),
+            (5, 10, 1, 4),
+            (1, 10, 1000, 8),
+        ] {
+            let r = chunk_ranges(b, per, limit, threads, 1);
+            let covered: Vec<usize> = r.iter().flat_map(|r| r.clone()).collect();
+            assert_eq!(covered, (0..b).collect::<Vec<_>>(), "{b} {per} {limit} {threads}");
+            assert!(r.len() >= threads.min(b), "{r:?}");
+            assert!(
+                r.len().is_multiple_of(threads) || r.len() == b,
+                "{r:?}: a multiple of {threads} threads"
+            );
+            let biggest = r.iter().map(|r| r.len()).max().unwrap();
+            assert!(biggest == 1 || biggest * per <= limit, "{r:?}");
+            assert!(biggest <= super::MAX_CHUNK_INSTANCES, "{r:?}");
+            assert!(biggest - r.iter().map(|r| r.len()).min().unwrap() <= 1, "{r:?}");
+        }
+    }
+
+    #[test]
+    fn chunk_ranges_keep_symmetric_groups_whole() {
+        for (b, per, limit, threads, g) in [
+            (64, 2100, 8_000_000, 2, 8),
+            (512, 2100, 8_000_000, 2, 8),
+            (24, 4200, 10_000, 2, 8),
+            (16, 10, 1000, 4, 4),
+            (8, 10, 1000, 2, 8),
+        ] {
+            let r = chunk_ranges(b, per, limit, threads, g);
+            let covered: Vec<usize> = r.iter().flat_map(|r| r.clone()).collect();
+            assert_eq!(covered, (0..b).collect::<Vec<_>>(), "{b} {per} {limit} {threads} {g}");
+            assert!(
+                r.iter().all(|r| r.start % g == 0 && r.len() % g == 0),
+                "{r:?}: groups of {g}"
+            );
+            let biggest = r.iter().map(|r| r.len()).max().unwrap();
+            assert!(biggest == g || biggest * per <= limit, "{r:?}");
+            assert!(biggest <= super::MAX_CHUNK_INSTANCES.max(g), "{r:?}");
+        }
+    }
+}

@@ -1,0 +1,88 @@
+//! Single-process training: the learner samples its own rollouts, and one
+//! encoder pass serves both them and the teacher-forced pass.
+
+use super::{Learner, StepStats, Trajectories, encode_as_given};
+use policy::PomoStart;
+use policy::rollout::{
+    Decode, RolloutBatch, decided_steps, decode_seeded, instance_seeds, rollout, rollouts_per_instance,
+};
+use policy::sampling::{WorkerId, batch_instances, batch_rollout_rng};
+use problem::instance::Instance;
+use problem::rng::Pcg64;
+use problem::symmetry::symmetric_copies;
+
+impl Learner {
+    /// One step on `instances` with POMO sampling rollouts (one per pickup
+    /// start) that the learner draws itself from `rng` with its current
+    /// weights: the rollouts [`rollout`] would draw, then [`Learner::train_step`]
+    /// on them.
+    ///
+    /// Why not just those two calls: an actor-learner step encodes every
+    /// instance twice (the actor to sample, the learner again with autodiff
+    /// to learn). Here each chunk is encoded once, with autodiff, and that
+    /// encoding gives both the decoder's arrays for sampling and the
+    /// teacher-forced pass. Same tours, same gradients, one encoder pass fewer.
+    pub fn sample_and_step(&mut self, instances: &[&Instance], rng: &mut Pcg64) -> (StepStats, RolloutBatch) {
+        let n = instances[0].n_pairs();
+        let decode = Decode::Sample(n);
+        let forced = self.model.config().pomo_start == PomoStart::Pickups;
+        if decided_steps(n, forced).is_empty() {
+            let batch = rollout(
+                &self.inference_model(),
+                instances,
+                &vec![0; instances.len()],
+                decode,
+                rng,
+            );
+            return (
+                self.train_step(&Trajectories::from_rollouts(instances.to_vec(), &batch)),
+                batch,
+            );
+        }
+        let seeds = instance_seeds(instances.len(), decode, rng);
+        let p = rollouts_per_instance(n, decode);
+        let (g, parts) = self.chunked_gradients(instances.len(), p, n, |model, range| {
+            let part = &instances[range.clone()];
+            let enc = encode_as_given(model, part);
+            let arrays = model.inference_arrays(&enc);
+            let batch = decode_seeded(model, &[arrays], part, decode, &seeds[range]);
+            let traj = Trajectories::from_rollouts(part.to_vec(), &batch);
+            (self.loss_of(model, &enc, &traj), batch)
+        });
+        let batch = RolloutBatch::concat(parts);
+        let (loss, weight_sum) = self.apply(g);
+        self.step += 1;
+        let stats = self.stats(
+            &Trajectories::from_rollouts(instances.to_vec(), &batch),
+            loss,
+            weight_sum,
+        );
+        (stats, batch)
+    }
+}
+
+/// Trains in one process, rollouts and learner steps in turn: the reference
+/// the actor-learner system must match step for step (synchronous mode, one
+/// worker), and the loop tests and benchmarks use. Step s trains on batch 0
+/// of actor 0, worker 0 under weights version s (the instances and random
+/// stream of [`policy::sampling::generate_batch`]): `batch_size` fresh instances
+/// of `class` with POMO sampling rollouts from the current weights (with
+/// [`super::OptimConfig::symmetries`] > 1, `batch_size / symmetries` fresh
+/// ones and their symmetric copies).
+pub fn train_single_process(
+    learner: &mut Learner,
+    class: problem::ProblemClass,
+    batch_size: usize,
+    steps: u64,
+    mut on_step: impl FnMut(&StepStats),
+) {
+    let id = WorkerId { actor: 0, worker: 0 };
+    for _ in 0..steps {
+        let (version, seed) = (learner.step, learner.seed);
+        let g = learner.config.symmetries.max(1);
+        let insts = symmetric_copies(batch_instances(class, batch_size / g, seed, id, version, 0), g);
+        let refs: Vec<&Instance> = insts.iter().collect();
+        let (stats, _) = learner.sample_and_step(&refs, &mut batch_rollout_rng(seed, id, version, 0));
+        on_step(&stats);
+    }
+}
