@@ -15,8 +15,9 @@ pub mod foxglove {
 /// Actors and learners refuse peers with another version, naming both.
 /// 2: `Weights.closed` notices, which an actor of version 1 would take for
 /// weights that fail their hash check. 3: `Credit` in their place; an actor
-/// of version 2 would sample without it.
-pub const PROTOCOL_VERSION: u32 = 3;
+/// of version 2 would sample without it. 4: the weights' tensors are named
+/// under `encoder.` and `decoder.`, which a peer of version 3 cannot load.
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// The FileDescriptorSet of the schema (with its imports), the schema data
 /// MCAP's protobuf encoding asks for.

@@ -313,3 +313,38 @@ impl ClusterAwareEncoderLayer {
         None
     }
 }
+
+/// The encoder (paper Section 4.2): the initial embedding, the depot's
+/// cross-attention over the customers, then `n_layers`
+/// [`ClusterAwareEncoderLayer`]s over all nodes.
+#[derive(Module, Debug)]
+pub struct ClusterAwareEncoder {
+    embedding: InitialEmbedding,
+    depot_cross: DepotCrossAttention,
+    layers: Vec<ClusterAwareEncoderLayer>,
+}
+
+impl ClusterAwareEncoder {
+    pub fn new(cfg: &PolicyConfig, device: &Device) -> Self {
+        ClusterAwareEncoder {
+            embedding: InitialEmbedding::new(cfg, device),
+            depot_cross: DepotCrossAttention::new(cfg, device),
+            layers: (0..cfg.n_layers)
+                .map(|_| ClusterAwareEncoderLayer::new(cfg, device))
+                .collect(),
+        }
+    }
+
+    /// Depot features [B, 1, fd] and customer features [B, 2n, f] -> node
+    /// embeddings [B, 2n + 1, d], the depot first.
+    pub fn forward(&self, depot: Tensor<3>, customers: Tensor<3>, n_pairs: usize) -> Tensor<3> {
+        let (depot, customers) = self.embedding.forward(depot, customers);
+        let depot = self.depot_cross.forward(depot, customers.clone());
+        let masks = EncoderMasks::new(n_pairs, &customers.device());
+        let mut h = Tensor::cat(vec![depot, customers], 1);
+        for layer in &self.layers {
+            h = layer.forward(h, &masks);
+        }
+        h
+    }
+}

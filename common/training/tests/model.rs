@@ -388,7 +388,9 @@ fn checkpoint_round_trip_gives_identical_outputs_and_state() {
 
 #[test]
 fn an_f16_export_halves_the_weights_and_loads_for_inference() {
-    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    // The default size: in a small network the tensor names (the same in
+    // both files) would weigh enough to hide whether the values halved.
+    let cfg = PolicyConfig::default();
     let learner = Learner::new(&cfg, OptimConfig::default(), 5, &device());
     let dir = tempfile::tempdir().unwrap();
     let (full, half) = (dir.path().join("full"), dir.path().join("half"));
@@ -396,7 +398,7 @@ fn an_f16_export_halves_the_weights_and_loads_for_inference() {
     training::export_policy(&full, &half, true, &device()).unwrap();
     let size = |d: &std::path::Path| std::fs::metadata(d.join("model.bpk")).unwrap().len() as f64;
     let ratio = size(&half) / size(&full);
-    assert!(ratio > 0.45 && ratio < 0.6, "f16 / f32 size {ratio}");
+    assert!(ratio > 0.49 && ratio < 0.52, "f16 / f32 size {ratio}");
     assert!(!half.join("optim.bpk").exists());
     // Every parameter is the f32 one rounded to f16 (relative error <= 2^-11).
     struct Flat(Vec<f32>);
