@@ -13,10 +13,12 @@ use serde::{Deserialize, Serialize};
 mod adam;
 mod checkpoint;
 mod local;
+mod trajectories;
 
 pub use adam::FusedAdam;
 pub use checkpoint::export_policy;
 pub use local::train_single_process;
+pub use trajectories::Trajectories;
 
 /// Optimisation settings of the learner.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -185,20 +187,6 @@ impl OptimConfig {
         }
         Ok(())
     }
-}
-
-/// Trajectories to learn from: `per_instance` rollouts of each instance,
-/// row-major [B, P].
-#[derive(Clone, Debug)]
-pub struct Trajectories<'a> {
-    pub instances: Vec<&'a Instance>,
-    pub per_instance: usize,
-    /// [B * P] tours (2n nodes each).
-    pub actions: Vec<Vec<usize>>,
-    /// [B * P] behaviour log-probabilities (as the actor computed them).
-    pub behaviour_log_prob: Vec<f64>,
-    /// [B * P] tour costs.
-    pub costs: Vec<f64>,
 }
 
 /// What one learner step measured.
@@ -555,154 +543,6 @@ fn encode_as_given(model: &Policy, instances: &[&Instance]) -> Encoded {
 
 fn scalar<const D: usize>(t: &Tensor<D>) -> f64 {
     policy::decoder::to_vec(t.clone())[0] as f64
-}
-
-impl<'a> Trajectories<'a> {
-    /// The trajectories of several actor batches (as assembled by the learner).
-    pub fn from_actor_batches(batches: &'a [policy::sampling::ActorBatch]) -> Self {
-        let per_instance = batches.first().map_or(1, |b| b.per_instance);
-        Trajectories {
-            instances: batches.iter().flat_map(|b| b.instances.iter()).collect(),
-            per_instance,
-            actions: batches.iter().flat_map(|b| b.actions.iter().cloned()).collect(),
-            behaviour_log_prob: batches
-                .iter()
-                .flat_map(|b| b.behaviour_log_prob.iter().copied())
-                .collect(),
-            costs: batches.iter().flat_map(|b| b.costs.iter().copied()).collect(),
-        }
-    }
-
-    /// The trajectories of instances `range`.
-    pub fn slice(&self, range: std::ops::Range<usize>) -> Trajectories<'a> {
-        let p = self.per_instance;
-        let rows = range.start * p..range.end * p;
-        Trajectories {
-            instances: self.instances[range].to_vec(),
-            per_instance: p,
-            actions: self.actions[rows.clone()].to_vec(),
-            behaviour_log_prob: self.behaviour_log_prob[rows.clone()].to_vec(),
-            costs: self.costs[rows].to_vec(),
-        }
-    }
-
-    /// The self-imitation targets, one row per pickup start (row s - 1 of an
-    /// instance begins at pickup s, as POMO's rollouts do): the shortest tour
-    /// that begins there among multi-start greedy and, unless `samples` is 0
-    /// ([`OptimConfig::imitation_samples`]), that many sampled tours, in each
-    /// of the eight views, encoded once for both. Sampling draws from a fixed
-    /// seed, so a step's targets do not depend on what ran before it.
-    pub fn imitation_targets(policy: &Policy, instances: &[&'a Instance], samples: usize) -> Self {
-        use policy::rollout::{Decode, decode, encode_for_decoding};
-        let (copies, syms) = eight_views(instances);
-        let parts = encode_for_decoding(policy, &copies, &syms);
-        let decoded = |how| decode(policy, &parts, &copies, how, &mut problem::rng::Pcg64::seed(0));
-        let greedy = decoded(Decode::Greedy);
-        let sampled = (samples > 0).then(|| decoded(Decode::Sample(samples)));
-        let n = instances.first().map_or(0, |i| i.n_pairs());
-        let mut targets = Trajectories {
-            instances: instances.to_vec(),
-            per_instance: n,
-            actions: Vec::with_capacity(instances.len() * n),
-            behaviour_log_prob: Vec::with_capacity(instances.len() * n),
-            costs: Vec::with_capacity(instances.len() * n),
-        };
-        /// Instance `i`'s rollouts in all eight views.
-        fn views(b: &policy::rollout::RolloutBatch, i: usize) -> std::slice::Iter<'_, policy::rollout::Rollout> {
-            let g = 8 * b.per_instance;
-            b.rollouts[i * g..(i + 1) * g].iter()
-        }
-        for i in 0..instances.len() {
-            // Greedy first: a sampled tour replaces it only when shorter.
-            let pool: Vec<&policy::rollout::Rollout> = views(&greedy, i)
-                .chain(sampled.iter().flat_map(|s| views(s, i)))
-                .collect();
-            for start in 1..=n {
-                let best = pool
-                    .iter()
-                    .filter(|r| r.actions[0] == start)
-                    .min_by(|a, b| a.cost.total_cmp(&b.cost))
-                    .expect("multi-start greedy decodes every start");
-                targets.actions.push(best.actions.clone());
-                targets.behaviour_log_prob.push(best.log_prob);
-                targets.costs.push(best.cost);
-            }
-        }
-        targets
-    }
-
-    /// Each instance's shortest row (the first of equals): the one target per
-    /// instance that [`OptimConfig::self_imitation`] teaches.
-    pub fn shortest_per_instance(&self) -> Self {
-        let p = self.per_instance.max(1);
-        let rows: Vec<usize> = self
-            .costs
-            .chunks(p)
-            .enumerate()
-            .map(|(i, c)| i * p + (0..c.len()).fold(0, |b, k| if c[k] < c[b] { k } else { b }))
-            .collect();
-        Trajectories {
-            instances: self.instances.clone(),
-            per_instance: 1,
-            actions: rows.iter().map(|&k| self.actions[k].clone()).collect(),
-            behaviour_log_prob: rows.iter().map(|&k| self.behaviour_log_prob[k]).collect(),
-            costs: rows.iter().map(|&k| self.costs[k]).collect(),
-        }
-    }
-
-    /// Every tour improved by the heuristic solver's local search (never
-    /// longer). The behaviour log-probabilities of the tours it changed become
-    /// NaN: the policy did not decode those, so no importance weight may use them.
-    /// With one row per start ([`Trajectories::imitation_targets`]' layout,
-    /// `per_instance` = n), each row keeps its start: a search that moved the
-    /// first pickup competes for that pickup's row instead.
-    pub fn improved_by_local_search(mut self) -> Self {
-        use rayon::prelude::*;
-        let p = self.per_instance;
-        let n = self.instances.first().map_or(0, |i| i.n_pairs());
-        assert!(p == 1 || p == n, "one tour per instance or one per start, not {p}");
-        let searched: Vec<(usize, Vec<usize>, f64)> = (0..self.actions.len())
-            .into_par_iter()
-            .map(|k| {
-                let inst = self.instances[k / p];
-                let better = problem::solver::local_search(inst, &self.actions[k]);
-                let row = if p == 1 { k } else { k / p * p + better[0] - 1 };
-                let cost = problem::tour_cost(inst, &better);
-                (row, better, cost)
-            })
-            .collect();
-        for (row, tour, cost) in searched {
-            self.keep_if_shorter(row, tour, cost, f64::NAN);
-        }
-        self
-    }
-
-    /// Row `k` becomes (`tour`, `cost`, `log_prob`) if `cost` is lower.
-    fn keep_if_shorter(&mut self, k: usize, tour: Vec<usize>, cost: f64, log_prob: f64) {
-        if cost < self.costs[k] {
-            self.actions[k] = tour;
-            self.costs[k] = cost;
-            self.behaviour_log_prob[k] = log_prob;
-        }
-    }
-
-    pub fn from_rollouts(instances: Vec<&'a Instance>, batch: &policy::rollout::RolloutBatch) -> Self {
-        Trajectories {
-            instances,
-            per_instance: batch.per_instance,
-            actions: batch.rollouts.iter().map(|r| r.actions.clone()).collect(),
-            behaviour_log_prob: batch.rollouts.iter().map(|r| r.log_prob).collect(),
-            costs: batch.rollouts.iter().map(|r| r.cost).collect(),
-        }
-    }
-}
-
-/// Every instance eight times, under each symmetry of the unit square:
-/// (copies, their symmetries).
-fn eight_views<'a>(instances: &[&'a Instance]) -> (Vec<&'a Instance>, Vec<usize>) {
-    let copies: Vec<&Instance> = instances.iter().flat_map(|&i| std::iter::repeat_n(i, 8)).collect();
-    let syms = (0..copies.len()).map(|k| k % 8).collect();
-    (copies, syms)
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
-//! The CAADRL policy: feasibility by construction, teacher forcing equals the
-//! rollouts' own log-probabilities, gradients reach every parameter,
-//! checkpoints round-trip, and a short training run learns.
+//! The CAADRL policy and its learner step: feasibility by construction,
+//! teacher forcing equals the rollouts' own log-probabilities, gradients
+//! reach every parameter, and a short training run learns (checkpoints:
+//! `checkpoint.rs`).
 
 mod support;
 
@@ -8,7 +9,6 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::Tensor;
 use policy::rollout::{Decode, rollout};
-use policy::weights::load_policy;
 use policy::{Mixture, PolicyConfig, PomoStart, Variant};
 use problem::rng::Pcg64;
 use problem::{Distribution, Instance, ProblemClass, check_tour, tour_cost};
@@ -332,121 +332,6 @@ fn sampling_inside_the_learner_step_gives_the_rollouts_and_step_of_an_actor_and_
         assert_eq!(x.actions, y.actions);
         assert!((x.log_prob - y.log_prob).abs() < 1e-5, "weights after two steps differ");
     }
-}
-
-#[test]
-fn checkpoint_round_trip_gives_identical_outputs_and_state() {
-    let insts = instances(5, Distribution::Cluster, 8, 4);
-    let refs: Vec<&Instance> = insts.iter().collect();
-    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let mut learner = Learner::new(&cfg, OptimConfig::default(), 3, &device());
-    // Two steps so the optimiser has moments to save.
-    training::train_single_process(&mut learner, ProblemClass::new(5, Distribution::Cluster), 8, 2, |_| {});
-    let dir = tempfile::tempdir().unwrap();
-    learner.save(dir.path()).unwrap();
-    let restored = Learner::load(dir.path(), &device()).unwrap();
-    assert_eq!(restored.step, 2);
-    assert_eq!(restored.seed, learner.seed);
-    let a = rollout(
-        &learner.inference_model(),
-        &refs,
-        &[0; 4],
-        Decode::Greedy,
-        &mut Pcg64::seed(0),
-    );
-    let b = rollout(
-        &restored.inference_model(),
-        &refs,
-        &[0; 4],
-        Decode::Greedy,
-        &mut Pcg64::seed(0),
-    );
-    let c = rollout(
-        &load_policy(dir.path(), &device()).unwrap(),
-        &refs,
-        &[0; 4],
-        Decode::Greedy,
-        &mut Pcg64::seed(0),
-    );
-    assert_eq!(a.rollouts, b.rollouts);
-    assert_eq!(a.rollouts, c.rollouts);
-    // The optimiser state came back too: one more step from each is identical.
-    let mut l1 = learner;
-    let mut l2 = restored;
-    let mut s1 = Vec::new();
-    let mut s2 = Vec::new();
-    let class = ProblemClass::new(5, Distribution::Cluster);
-    training::train_single_process(&mut l1, class, 8, 1, |s| s1.push(s.loss));
-    training::train_single_process(&mut l2, class, 8, 1, |s| s2.push(s.loss));
-    assert_eq!(s1, s2);
-    let e = Learner::load(&dir.path().join("missing"), &device())
-        .err()
-        .unwrap()
-        .to_string();
-    assert!(e.contains("is ") && e.contains("a checkpoint directory"), "{e}");
-}
-
-#[test]
-fn an_f16_export_halves_the_weights_and_loads_for_inference() {
-    // The default size: in a small network the tensor names (the same in
-    // both files) would weigh enough to hide whether the values halved.
-    let cfg = PolicyConfig::default();
-    let learner = Learner::new(&cfg, OptimConfig::default(), 5, &device());
-    let dir = tempfile::tempdir().unwrap();
-    let (full, half) = (dir.path().join("full"), dir.path().join("half"));
-    learner.save(&full).unwrap();
-    training::export_policy(&full, &half, true, &device()).unwrap();
-    let size = |d: &std::path::Path| std::fs::metadata(d.join("model.bpk")).unwrap().len() as f64;
-    let ratio = size(&half) / size(&full);
-    assert!(ratio > 0.49 && ratio < 0.52, "f16 / f32 size {ratio}");
-    assert!(!half.join("optim.bpk").exists());
-    // Every parameter is the f32 one rounded to f16 (relative error <= 2^-11).
-    struct Flat(Vec<f32>);
-    impl ModuleVisitor for Flat {
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            self.0
-                .extend(param.val().into_data().convert::<f32>().try_into_vec::<f32>().unwrap());
-        }
-    }
-    let (mut a, mut b) = (Flat(vec![]), Flat(vec![]));
-    load_policy(&full, &device()).unwrap().visit(&mut a);
-    load_policy(&half, &device()).unwrap().visit(&mut b);
-    assert_eq!(a.0.len(), b.0.len());
-    let worst =
-        a.0.iter()
-            .zip(&b.0)
-            .map(|(x, y)| (x - y).abs() / x.abs().max(1e-4))
-            .fold(0.0f32, f32::max);
-    assert!(
-        worst > 0.0 && worst <= 1.0 / 2048.0 + 1e-6,
-        "largest relative change {worst}"
-    );
-}
-
-#[test]
-fn a_checkpoint_that_cannot_be_written_leaves_the_previous_one_whole() {
-    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let mut learner = Learner::new(&cfg, OptimConfig::default(), 2, &device());
-    let class = ProblemClass::new(4, Distribution::Cluster);
-    training::train_single_process(&mut learner, class, 4, 1, |_| {});
-    let dir = tempfile::tempdir().unwrap();
-    learner.save(dir.path()).unwrap();
-    let read = |n: &str| std::fs::read(dir.path().join(n)).unwrap();
-    let before = (read("model.bpk"), read("optim.bpk"), read("state.json"));
-    training::train_single_process(&mut learner, class, 4, 1, |_| {});
-    // The disk fills up while the second file is written.
-    std::os::unix::fs::symlink("/dev/full", dir.path().join(".optim.bpk.tmp")).unwrap();
-    let e = learner.save(dir.path()).unwrap_err().to_string();
-    assert!(e.contains(".optim.bpk.tmp"), "{e}");
-    assert_eq!((read("model.bpk"), read("optim.bpk"), read("state.json")), before);
-    let left: Vec<_> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().to_string())
-        .filter(|n| n.ends_with(".tmp"))
-        .collect();
-    assert!(left.is_empty(), "temporary files left: {left:?}");
-    assert_eq!(Learner::load(dir.path(), &device()).unwrap().step, 1);
 }
 
 fn mean_greedy_cost(policy: &policy::Policy, insts: &[Instance]) -> f64 {
