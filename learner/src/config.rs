@@ -211,9 +211,6 @@ pub struct ServeArgs {
     /// Seed of the weights and of every actor's streams.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Adam learning rate.
-    #[arg(long)]
-    pub lr: Option<f64>,
     /// Policy configuration as JSON, e.g. '{"n_layers": 3}' (fields of the [model] table).
     #[arg(long, value_name = "JSON")]
     pub model: Option<String>,
@@ -254,25 +251,35 @@ pub struct ServeArgs {
     /// The largest gRPC message either way, in MiB.
     #[arg(long, value_name = "MIB")]
     pub max_message_mib: Option<usize>,
+    #[command(flatten)]
+    pub optim: crate::optim_args::OptimArgs,
 }
 
-/// What `--help` shows as the default of each server flag, by flag id: the
-/// value of the field of the same name in [`ServeConfig::default`] (and
-/// `lr` from its `[optim]`), and for the settings whose default is not a
-/// value, what happens without them.
-pub fn default_values() -> std::collections::BTreeMap<String, String> {
-    let config = toml::Value::try_from(ServeConfig::default()).expect("the default config serialises");
-    let show = |v: &toml::Value| match v {
+/// A TOML value as `--help` shows it; none for tables and arrays.
+fn shown(v: &toml::Value) -> Option<String> {
+    match v {
         toml::Value::String(s) => Some(s.clone()),
         toml::Value::Table(_) | toml::Value::Array(_) => None,
         other => Some(other.to_string()),
-    };
+    }
+}
+
+/// The optimiser flags' defaults, by flag id: [`OptimConfig::default`]'s fields.
+pub fn optim_defaults() -> std::collections::BTreeMap<String, String> {
+    let optim = toml::Value::try_from(OptimConfig::default()).expect("the default optimiser config serialises");
+    let table = optim.as_table().expect("a table");
+    table.iter().filter_map(|(k, v)| Some((k.clone(), shown(v)?))).collect()
+}
+
+/// What `--help` shows as the default of each server flag, by flag id: the
+/// value of the field of the same name in [`ServeConfig::default`] (and in
+/// its `[optim]`), and for the settings whose default is not a value, what
+/// happens without them.
+pub fn default_values() -> std::collections::BTreeMap<String, String> {
+    let config = toml::Value::try_from(ServeConfig::default()).expect("the default config serialises");
     let table = config.as_table().expect("a table");
     let mut out: std::collections::BTreeMap<String, String> =
-        table.iter().filter_map(|(k, v)| Some((k.clone(), show(v)?))).collect();
-    if let Some(lr) = table.get("optim").and_then(|o| o.get("lr")).and_then(show) {
-        out.insert("lr".into(), lr);
-    }
+        table.iter().filter_map(|(k, v)| Some((k.clone(), shown(v)?))).collect();
     for (id, what) in [
         ("max_steps", "none"),
         ("max_time", "none"),
@@ -282,15 +289,22 @@ pub fn default_values() -> std::collections::BTreeMap<String, String> {
     ] {
         out.entry(id.into()).or_insert_with(|| what.into());
     }
-    // Switches (false) and the ones without a default say so in their help.
+    // The switches (--resume, ...) are off unless given; their help says so.
     out.retain(|_, v| v != "false");
+    out.extend(optim_defaults());
     out
 }
 
-/// `cmd`, whose arguments include [`ServeArgs`]' flags, with each of those
-/// flags' help ending in its default from [`default_values`].
+/// `cmd`, whose arguments include [`ServeArgs`]' flags and whose `train`
+/// subcommand has the optimiser's, with each of those flags' help ending in
+/// its default ([`default_values`], [`optim_defaults`]).
 pub fn with_defaults(cmd: clap::Command) -> clap::Command {
-    let defaults = default_values();
+    let cmd = annotate(cmd, &default_values());
+    cmd.mut_subcommand("train", |train| annotate(train, &optim_defaults()))
+}
+
+/// Appends ` [default: V]` to the help of each argument of `cmd` whose id has a V in `defaults`.
+fn annotate(cmd: clap::Command, defaults: &std::collections::BTreeMap<String, String>) -> clap::Command {
     let ids: Vec<String> = cmd.get_arguments().map(|a| a.get_id().to_string()).collect();
     ids.into_iter().fold(cmd, |cmd, id| match defaults.get(&id) {
         Some(v) => cmd.mut_arg(&id, |a| {
@@ -363,9 +377,7 @@ impl ServeArgs {
         if let Some(r) = self.episode_sampling {
             c.episode_sampling = r;
         }
-        if let Some(lr) = self.lr {
-            c.optim.lr = lr;
-        }
+        c.optim = self.optim.apply(c.optim.clone());
         if let Some(json) = &self.model {
             c.model = model_flag(json)?;
         }

@@ -7,6 +7,7 @@ pub mod config;
 pub mod eval;
 pub mod generate;
 pub mod local_train;
+pub mod optim_args;
 pub mod plot;
 pub mod replay;
 pub mod report;

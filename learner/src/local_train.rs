@@ -1,6 +1,7 @@
 //! `learner train`: the single-process trainer behind a command, with
 //! checkpoints, resume, a progress bar and a final validation.
 
+use crate::optim_args::{OptimArgs, as_flags};
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use policy::{Backend, PolicyConfig};
@@ -22,52 +23,8 @@ pub struct LocalTrain {
     /// Instances per step (paper: 512), each with n POMO rollouts.
     #[arg(long, default_value_t = 64)]
     pub batch_size: usize,
-    /// Adam learning rate [default: 1e-4; with --resume, the checkpoint's
-    /// unless given].
-    #[arg(long)]
-    pub lr: Option<f64>,
-    /// Steps from which the rate is multiplied by --lr-gamma, comma-separated
-    /// (POMO's step schedule), e.g. `--lr-milestones 4000,8000`.
-    #[arg(long, value_name = "STEPS", value_delimiter = ',')]
-    pub lr_milestones: Vec<u64>,
-    /// The factor applied at each of --lr-milestones.
-    #[arg(long, default_value_t = 0.1)]
-    pub lr_gamma: f64,
-    /// Train each instance with its images under the first K of the unit
-    /// square's 8 symmetries, all sharing one baseline (Sym-NCO; see
-    /// docs/training.md, `optim.symmetries`): 8 for `uniform`, 2 for `cluster`.
-    /// --batch-size must be a multiple of it [default: 1; with --resume, the
-    /// checkpoint's unless given].
-    #[arg(long, value_name = "K")]
-    pub symmetries: Option<usize>,
-    /// Multiply the advantage of each instance's best rollout by W (Leader
-    /// Reward; see docs/training.md, `optim.leader_weight`) [default: 1, plain
-    /// POMO; with --resume, the checkpoint's unless given].
-    #[arg(long, value_name = "W")]
-    pub leader_weight: Option<f64>,
-    /// Weight of the self-imitation term (see docs/training.md,
-    /// `optim.self_imitation`): also learn each instance's best x8 greedy
-    /// tour [default: 0, off; with --resume, the checkpoint's unless given].
-    #[arg(long, value_name = "W")]
-    pub self_imitation: Option<f64>,
-    /// Also search the self-imitation targets among K sampled tours in each
-    /// of the eight views, not only their greedy ones (see docs/training.md,
-    /// `optim.imitation_samples`) [default: 0; with --resume, the
-    /// checkpoint's unless given].
-    #[arg(long, value_name = "K")]
-    pub imitation_samples: Option<usize>,
-    /// Improve each self-imitation target with the heuristic solver's local
-    /// search before imitating it (see docs/training.md,
-    /// `optim.imitation_search`) [default: off; with --resume, the
-    /// checkpoint's unless given].
-    #[arg(long, value_name = "BOOL", num_args = 0..=1, default_missing_value = "true")]
-    pub imitation_search: Option<bool>,
-    /// Weight of a second self-imitation term that learns every pickup
-    /// start's shortest tour, not only each instance's best (see
-    /// docs/training.md, `optim.imitation_starts`) [default: 0, off; with --resume,
-    /// the checkpoint's unless given].
-    #[arg(long, value_name = "W")]
-    pub imitation_starts: Option<f64>,
+    #[command(flatten)]
+    pub optim: OptimArgs,
     /// Policy configuration as JSON (fields of PolicyConfig; missing ones take the paper's defaults).
     #[arg(long, value_name = "JSON")]
     pub model: Option<String>,
@@ -93,49 +50,13 @@ pub struct LocalTrain {
     pub validate: Option<PathBuf>,
 }
 
-/// The optimiser settings the flags give, each one not given taken from
-/// `base` (the defaults, or with --resume the checkpoint's). A schedule
-/// (--lr-milestones with --lr-gamma) given now applies from here on.
-fn optim_from_flags(t: &LocalTrain, base: OptimConfig) -> OptimConfig {
-    let schedule = !t.lr_milestones.is_empty();
-    OptimConfig {
-        lr: t.lr.unwrap_or(base.lr),
-        lr_milestones: if schedule {
-            t.lr_milestones.clone()
-        } else {
-            base.lr_milestones.clone()
-        },
-        lr_gamma: if schedule { t.lr_gamma } else { base.lr_gamma },
-        symmetries: t.symmetries.unwrap_or(base.symmetries),
-        leader_weight: t.leader_weight.unwrap_or(base.leader_weight),
-        self_imitation: t.self_imitation.unwrap_or(base.self_imitation),
-        imitation_samples: t.imitation_samples.unwrap_or(base.imitation_samples),
-        imitation_search: t.imitation_search.unwrap_or(base.imitation_search),
-        imitation_starts: t.imitation_starts.unwrap_or(base.imitation_starts),
-        ..base
-    }
-}
-
 pub fn run(t: &LocalTrain) -> Result<()> {
     if t.batch_size == 0 {
         bail!("--batch-size must be at least 1");
     }
-    let optim = optim_from_flags(t, OptimConfig::default());
+    let optim = t.optim.apply(OptimConfig::default());
     // Errors name the flags, not the fields they set.
-    let check = |o: &OptimConfig| {
-        o.check().map_err(|e| {
-            anyhow::anyhow!(
-                e.replace("optim.lr_", "--lr-")
-                    .replace("optim.lr", "--lr")
-                    .replace("optim.symmetries", "--symmetries")
-                    .replace("optim.leader_weight", "--leader-weight")
-                    .replace("optim.self_imitation", "--self-imitation")
-                    .replace("optim.imitation_samples", "--imitation-samples")
-                    .replace("optim.imitation_search = true", "--imitation-search")
-                    .replace("optim.imitation_starts", "--imitation-starts")
-            )
-        })
-    };
+    let check = |o: &OptimConfig| o.check().map_err(|e| anyhow::anyhow!(as_flags(&e)));
     // With --resume the flags only override the checkpoint's settings, so the
     // merged ones are checked below instead.
     if !t.resume {
@@ -146,7 +67,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
         let mut l = Learner::load(&t.out, &device).with_context(|| "--resume")?;
         eprintln!("resumed {} at step {}", t.out.display(), l.step);
         // The checkpoint keeps each setting that no flag gives.
-        l.config = optim_from_flags(t, l.config.clone());
+        l.config = t.optim.apply(l.config.clone());
         check(&l.config)?;
         l
     } else if let Some(from) = &t.init_from {

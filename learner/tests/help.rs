@@ -1,6 +1,7 @@
 //! `learner --help` states the training server's defaults, and they are the
 //! configuration's: every `[default: V]` of a flag equals what
-//! `learner --print-config` resolves with no flags at all.
+//! `learner --print-config` resolves with no flags at all; `learner train
+//! --help` states the same optimiser defaults.
 
 use std::collections::BTreeMap;
 use std::process::Command;
@@ -51,10 +52,8 @@ fn every_server_default_in_help_is_the_configurations() {
     let config: toml::Table = toml::from_str(&learner(&["--print-config"])).unwrap();
     let mut checked = 0;
     for (flag, v) in &stated {
-        let field = match flag.as_str() {
-            "lr" => config.get("optim").and_then(|o| o.get("lr")),
-            f => config.get(f),
-        };
+        let optim = config.get("optim").and_then(|o| o.get(flag.as_str()));
+        let field = config.get(flag.as_str()).or(optim);
         let Some(field) = field else {
             // Not a value of the file: the options that are unset by default.
             assert!(
@@ -87,4 +86,29 @@ fn every_server_default_in_help_is_the_configurations() {
         );
     }
     assert!(checked >= 15, "only {checked} defaults compared:\n{help}");
+}
+
+#[test]
+fn the_single_process_trainer_states_the_same_optimiser_defaults() {
+    let server = stated_defaults(&learner(&["--help"]));
+    let train = stated_defaults(&learner(&["train", "--help"]));
+    let mut shared = 0;
+    for flag in [
+        "lr",
+        "lr_gamma",
+        "symmetries",
+        "leader_weight",
+        "self_imitation",
+        "imitation_samples",
+        "imitation_search",
+        "imitation_starts",
+    ] {
+        let (a, b) = (server.get(flag), train.get(flag));
+        assert!(
+            a.is_some() && a == b,
+            "--{flag}: `learner` says {a:?}, `learner train` says {b:?}"
+        );
+        shared += 1;
+    }
+    assert_eq!(shared, 8);
 }
