@@ -6,6 +6,7 @@ pub mod compare;
 pub mod config;
 pub mod eval;
 pub mod generate;
+pub mod help;
 pub mod local_train;
 pub mod optim_args;
 pub mod plot;

@@ -170,7 +170,7 @@ enum Command {
 fn main() -> Result<()> {
     policy::allocator::keep_freed_memory();
     // The server flags' --help defaults come from the configuration's.
-    let matches = learner::config::with_defaults(Cli::command()).get_matches();
+    let matches = learner::help::with_defaults(Cli::command()).get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let Some(command) = cli.command else {
         return serve(&cli.serve);

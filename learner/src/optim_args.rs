@@ -7,7 +7,9 @@
 use training::OptimConfig;
 
 #[derive(Clone, Debug, Default, clap::Args)]
-#[command(next_help_heading = "Optimiser (a flag not given keeps the [optim] setting of the config file or, with --resume, of the checkpoint)")]
+#[command(
+    next_help_heading = "Optimiser (a flag not given keeps the [optim] setting of the config file or, with --resume, of the checkpoint)"
+)]
 pub struct OptimArgs {
     /// Adam learning rate (the paper's 1e-4), before any milestone.
     #[arg(long)]
