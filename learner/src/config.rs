@@ -545,6 +545,12 @@ mod tests {
             schedules += !c.optim.lr_milestones.is_empty() as usize;
             seen += 1;
         }
-        assert_eq!((seen, schedules), (4, 3), "four policies, three with a rate schedule");
+        let shipped = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().path().join("model.bpk").is_file())
+            .count();
+        assert!(shipped > 0, "no shipped policy in {}", dir.display());
+        assert_eq!(seen, shipped, "every shipped policy has its train.toml");
+        assert!(schedules > 0, "none with a rate schedule: lr_milestones went unread");
     }
 }
