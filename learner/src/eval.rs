@@ -19,7 +19,7 @@ use std::time::Instant;
 /// Which solver `eval` runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum SolverKind {
-    /// Exact dynamic program: optimal, small instances only (n <= 14 pairs at the default memory limit).
+    /// Exact dynamic program: optimal, small instances only (n <= 15 pairs at the default memory limit).
     Exact,
     /// Cheapest insertion, local search, ruin and recreate: any size, about 4 s at pdp500.
     Heuristic,
@@ -45,7 +45,9 @@ pub struct ModelOptions {
 
 #[derive(Clone, Debug)]
 pub struct EvalOptions {
-    pub data: PathBuf,
+    /// Data files, or folders of them (one instance per file, as the TSPPD
+    /// library ships them); all are evaluated and summarised together.
+    pub data: Vec<PathBuf>,
     pub solver: SolverKind,
     /// References; `None` looks for `FILE.ref.jsonl` beside `FILE.jsonl`.
     pub refs: Option<PathBuf>,
@@ -72,6 +74,81 @@ pub struct EvalSummary {
     pub mean_time_s: f64,
     pub wall_s: f64,
     pub records: Vec<SolutionRecord>,
+}
+
+impl EvalOptions {
+    /// The data as a summary names it: the path, or how many were given.
+    pub fn data_label(&self) -> String {
+        match self.data.as_slice() {
+            [one] => one.display().to_string(),
+            many => format!("{} and {} more", many[0].display(), many.len() - 1),
+        }
+    }
+}
+
+/// The extensions a folder's instance files have; `.ref.jsonl` files beside
+/// them are references, not instances.
+const DATA_EXTENSIONS: [&str; 5] = ["jsonl", "json", "tsp", "pdtsp", "txt"];
+
+/// Expands folders into their instance files (sorted by name); files stay as given.
+pub fn data_files(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    for p in paths {
+        if !p.is_dir() {
+            files.push(p.clone());
+            continue;
+        }
+        let mut inside: Vec<PathBuf> = std::fs::read_dir(p)
+            .with_context(|| format!("cannot list {}", p.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|f| {
+                let name = f.file_name().and_then(|n| n.to_str()).unwrap_or("");
+                f.is_file()
+                    && !name.ends_with(".ref.jsonl")
+                    && f.extension()
+                        .and_then(|e| e.to_str())
+                        .is_some_and(|e| DATA_EXTENSIONS.contains(&e))
+            })
+            .collect();
+        if inside.is_empty() {
+            bail!(
+                "{}: no instance files in this folder (looked for .{})",
+                p.display(),
+                DATA_EXTENSIONS.join(", .")
+            );
+        }
+        inside.sort();
+        files.append(&mut inside);
+    }
+    Ok(files)
+}
+
+/// Reads every file; a file that does not read refuses the set unless
+/// `skip_bad`, which skips it (and a JSON Lines file's bad lines) with a warning.
+fn read_data(files: &[PathBuf], skip_bad: bool) -> Result<(Vec<Instance>, usize)> {
+    let mut instances = Vec::new();
+    let mut skipped = 0;
+    for f in files {
+        match read_any(f) {
+            Ok(d) => {
+                let (mut items, bad) = report_skipped(&f.display().to_string(), d, skip_bad)?;
+                instances.append(&mut items);
+                skipped += bad;
+            }
+            Err(e) if skip_bad && files.len() > 1 => {
+                eprintln!("warning: skipped {e}");
+                skipped += 1;
+            }
+            Err(e) if files.len() > 1 => {
+                bail!(
+                    "{e}
+(fix the file, or pass --skip-bad to evaluate the other files)"
+                )
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok((instances, skipped))
 }
 
 /// The reference file that conventionally sits beside a data file.
@@ -132,10 +209,10 @@ pub fn solve(kind: SolverKind, exact: &ExactSolver, inst: &Instance) -> Result<S
 }
 
 pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
-    let data = read_any(&opts.data).map_err(anyhow::Error::from)?;
-    let (instances, skipped_lines) = report_skipped(&opts.data.display().to_string(), data, opts.skip_bad)?;
+    let files = data_files(&opts.data)?;
+    let (instances, skipped_lines) = read_data(&files, opts.skip_bad)?;
     if instances.is_empty() {
-        bail!("{}: no instances to evaluate", opts.data.display());
+        bail!("{}: no instances to evaluate", opts.data_label());
     }
     let refs = load_refs(opts)?;
 
@@ -149,15 +226,23 @@ pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
     let start = Instant::now();
     let solved: Vec<Result<SolutionRecord>> = if opts.solver == SolverKind::Model {
         let m = opts.model.as_ref().context("the model solver needs --checkpoint DIR")?;
+        if let Some(i) = instances.iter().find(|i| !i.has_coords()) {
+            bail!(
+                "instance {} has travel costs but no coordinates (a TSPPD JSON twin?): the policy reads \
+                 coordinates, so give it the .tsp form, or use --solver exact or heuristic",
+                i.name
+            );
+        }
         solve_with_model(&instances, m, &bar)?.into_iter().map(Ok).collect()
     } else {
         solve_classical(&instances, opts, &exact, &bar)
     };
     let wall_s = start.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    let records = solved.into_iter().collect::<Result<Vec<_>>>()?;
-    for (inst, r) in instances.iter().zip(&records) {
+    let mut records = solved.into_iter().collect::<Result<Vec<_>>>()?;
+    for (inst, r) in instances.iter().zip(&mut records) {
         check_tour(inst, &r.tour).with_context(|| format!("solver produced an infeasible tour for {}", inst.name))?;
+        r.labels = inst.labels().map(|l| r.tour.iter().map(|&v| l[v].clone()).collect());
     }
 
     if let Some(out) = &opts.out {
@@ -197,7 +282,15 @@ fn plot_routes(
         (_, s) => s.name().to_string(),
     };
     for (inst, r) in instances.iter().zip(records) {
-        let coords: Vec<(f64, f64)> = inst.coords().iter().map(|c| (c[0] as f64, c[1] as f64)).collect();
+        if !inst.has_coords() {
+            eprintln!("warning: {} has no coordinates to draw; no image", inst.name);
+            continue;
+        }
+        // Into the unit square as the policy sees them (files use any scale).
+        let coords: Vec<(f64, f64)> = policy::features::model_coords(inst)
+            .iter()
+            .map(|c| (c[0] as f64, c[1] as f64))
+            .collect();
         let gap = refs
             .get(&r.name)
             .map(|rf| format!(", gap {:.2} %", gap_percent(r.cost, rf.cost)))
@@ -216,7 +309,11 @@ fn plot_routes(
             })
             .collect();
         let path = dir.join(format!("{safe}.svg"));
-        std::fs::write(&path, crate::plot::route(&title, &coords, &r.tour))
+        let style = crate::plot::RouteStyle {
+            open: inst.route() == problem::Route::Open,
+            labels: inst.labels(),
+        };
+        std::fs::write(&path, crate::plot::route(&title, &coords, &r.tour, style))
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
     eprintln!("wrote {} route images into {}", records.len(), dir.display());
@@ -227,7 +324,11 @@ fn load_refs(opts: &EvalOptions) -> Result<HashMap<String, Reference>> {
     if opts.no_refs {
         return Ok(HashMap::new());
     }
-    let Some(path) = opts.refs.clone().or_else(|| sibling_refs(&opts.data)) else {
+    let beside = match opts.data.as_slice() {
+        [one] => sibling_refs(one),
+        _ => None,
+    };
+    let Some(path) = opts.refs.clone().or(beside) else {
         return Ok(HashMap::new());
     };
     let d = read_references(&path).map_err(|e: DataError| anyhow::anyhow!(e))?;
@@ -255,10 +356,10 @@ impl EvalSummary {
     pub fn render(&self, opts: &EvalOptions) -> String {
         let mut s = format!(
             "data       {} ({} instances{})\nsolver     {}\nmean cost  {:.6}\n",
-            opts.data.display(),
+            opts.data_label(),
             self.instances,
             if self.skipped_lines > 0 {
-                format!(", {} bad lines skipped", self.skipped_lines)
+                format!(", {} bad lines or files skipped", self.skipped_lines)
             } else {
                 String::new()
             },
@@ -303,6 +404,7 @@ fn solve_classical(
                 cost: sol.cost,
                 tour: sol.tour,
                 time_s,
+                labels: None,
             })
         })
         .collect()
@@ -352,6 +454,7 @@ pub fn solve_with_policy(
                     cost: best.cost,
                     tour: best.actions.clone(),
                     time_s,
+                    labels: None,
                 });
             }
             bar.inc(chunk.len() as u64);

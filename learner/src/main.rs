@@ -48,12 +48,19 @@ enum Command {
     /// Solve every instance of a data set and report mean cost, gap and time.
     ///
     /// Writes one JSON line per instance to --out:
-    /// {"name", "cost", "tour", "time_s"}, and prints a summary.
+    /// {"name", "cost", "tour", "time_s"} (and "labels", the tour in the file's
+    /// own node labels, for TSPPD library files), and prints one summary.
     Eval {
-        /// Instances: a JSON Lines file of the interchange format, or a TSPLIB
-        /// PDTSP file (TYPE : PDTSP, EUC_2D) as LKH-3 reads them.
-        #[arg(long, value_name = "FILE")]
-        data: PathBuf,
+        /// Instances, in any of these formats (picked by content):
+        /// a JSON Lines file of the interchange format (float Euclidean costs,
+        /// `"route": "open"` optional); a TSPLIB PDTSP file as LKH-3 reads it
+        /// (TYPE : PDTSP, EUC_2D); a TSPPD library file (+i/-i nodes,
+        /// PRECEDENCE_SECTION, EDGE_WEIGHT_TYPE EXPLICIT in any TSPLIB layout
+        /// or EUC_2D rounded as TSPLIB does; zero costs into -0 make an open
+        /// route) or its JSON twin. Several files, or folders of them, are
+        /// evaluated together.
+        #[arg(long, value_name = "FILE|DIR", num_args = 1.., required = true)]
+        data: Vec<PathBuf>,
         /// Which solver to run.
         #[arg(long, value_enum, default_value_t = SolverKind::Heuristic)]
         solver: SolverKind,
@@ -72,7 +79,8 @@ enum Command {
         /// direction, the cost and gap in the title.
         #[arg(long, value_name = "DIR")]
         plot: Option<PathBuf>,
-        /// Evaluate the good lines of a file that has bad ones (default: refuse the file).
+        /// Evaluate the good lines of a file that has bad ones, and the good files
+        /// of a set that has bad ones (default: refuse).
         #[arg(long)]
         skip_bad: bool,
         /// Memory ceiling of the exact DP; it refuses instances that would need more.

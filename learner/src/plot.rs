@@ -181,11 +181,22 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) 
     Some(s)
 }
 
-/// A route: `coords` in node order (depot, pickups 1..=n, deliveries n+1..=2n),
-/// `tour` the 2n customers in visiting order. The depot is a black square,
-/// pickups blue dots, deliveries orange dots, each pair linked by a faint
-/// dashed line, and the tour green with an arrow on every leg.
-pub fn route(title: &str, coords: &[(f64, f64)], tour: &[usize]) -> String {
+/// How [`route`] draws a route beyond its coordinates.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RouteStyle<'a> {
+    /// The route ends at its last delivery: no leg back to the depot.
+    pub open: bool,
+    /// [2n + 1] the file's own node labels, written beside the nodes instead
+    /// of the node numbers.
+    pub labels: Option<&'a [String]>,
+}
+
+/// A route: `coords` in node order (depot, pickups 1..=n, deliveries n+1..=2n)
+/// inside the unit square, `tour` the 2n customers in visiting order. The
+/// depot is a black square, pickups blue dots, deliveries orange dots, each
+/// pair linked by a faint dashed line, and the tour green with an arrow on
+/// every leg (and back to the depot unless the route is open).
+pub fn route(title: &str, coords: &[(f64, f64)], tour: &[usize], style: RouteStyle) -> String {
     let nodes = coords.len();
     let n = nodes.saturating_sub(1) / 2;
     let side = HEIGHT - MARGIN.2 - 20.0;
@@ -214,7 +225,7 @@ pub fn route(title: &str, coords: &[(f64, f64)], tour: &[usize]) -> String {
     }
     let visit: Vec<usize> = std::iter::once(0)
         .chain(tour.iter().copied().filter(|&v| v < nodes))
-        .chain(std::iter::once(0))
+        .chain((!style.open).then_some(0))
         .collect();
     for leg in visit.windows(2) {
         let ((ax, ay), (bx, by)) = (at(leg[0]), at(leg[1]));
@@ -230,9 +241,13 @@ pub fn route(title: &str, coords: &[(f64, f64)], tour: &[usize]) -> String {
         let color = if v <= n { BLUE } else { ORANGE };
         let _ = writeln!(s, r#"<circle cx="{x:.1}" cy="{y:.1}" r="5" fill="{color}"/>"#);
         if nodes <= 41 {
+            let name = match style.labels {
+                Some(l) if l.len() == nodes => escape(&l[v]),
+                _ => v.to_string(),
+            };
             let _ = writeln!(
                 s,
-                r#"<text x="{:.1}" y="{:.1}" font-size="10">{v}</text>"#,
+                r#"<text x="{:.1}" y="{:.1}" font-size="10">{name}</text>"#,
                 x + 6.0,
                 y - 6.0
             );
@@ -304,10 +319,25 @@ mod tests {
     #[test]
     fn a_route_draws_every_node_pair_and_leg() {
         let coords = [(0.5, 0.5), (0.1, 0.1), (0.9, 0.1), (0.1, 0.9), (0.9, 0.9)];
-        let svg = route("r", &coords, &[1, 3, 2, 4]);
+        let svg = route("r", &coords, &[1, 3, 2, 4], RouteStyle::default());
         assert_eq!(svg.matches("<circle").count(), 4 + 2, "4 customers + 2 in the legend");
         assert_eq!(svg.matches("stroke-dasharray").count(), 2, "two pairs");
         assert_eq!(svg.matches("marker-mid").count(), 5, "depot, 4 customers, back");
+        let labels: Vec<String> = ["+0", "+7", "+9", "-7", "-9"].map(String::from).to_vec();
+        let open = RouteStyle {
+            open: true,
+            labels: Some(&labels),
+        };
+        let svg_open = route("r", &coords, &[1, 3, 2, 4], open);
+        assert_eq!(
+            svg_open.matches("marker-mid").count(),
+            4,
+            "no leg back on an open route"
+        );
+        assert!(
+            svg_open.contains(">-9</text>") && !svg_open.contains(">4</text>"),
+            "{svg_open}"
+        );
         // The first leg leaves the depot (centre of the square).
         let side = HEIGHT - MARGIN.2 - 20.0;
         let depot = format!("{:.1},{:.1}", (WIDTH - side) / 2.0 + 0.5 * side, MARGIN.2 + 0.5 * side);

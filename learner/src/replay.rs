@@ -328,7 +328,7 @@ pub fn write_plots(dir: &Path, r: &Recovered) -> Result<Vec<PathBuf>> {
         };
         put(
             format!("route-step-{:06}.svg", e.step),
-            Some(plot::route(&title, &coords, &tour)),
+            Some(plot::route(&title, &coords, &tour, plot::RouteStyle::default())),
         )?;
     }
     Ok(written)

@@ -126,7 +126,7 @@ impl Case {
             None => solver.name().to_string(),
         });
         let opts = EvalOptions {
-            data: self.data.clone(),
+            data: vec![self.data.clone()],
             solver,
             refs: None,
             no_refs: false,
@@ -179,11 +179,11 @@ pub fn run(o: &ReportOptions) -> Result<Vec<Row>> {
     }
     let mut rows = Vec::new();
     for (label, decoding, opts, lines) in planned {
-        eprintln!("report: {label} on {} ({decoding})", opts.data.display());
-        let s: EvalSummary = crate::eval::run(&opts).with_context(|| format!("{label} on {}", opts.data.display()))?;
+        eprintln!("report: {label} on {} ({decoding})", opts.data_label());
+        let s: EvalSummary = crate::eval::run(&opts).with_context(|| format!("{label} on {}", opts.data_label()))?;
         rows.push(Row {
             label,
-            dataset: stem(&opts.data),
+            dataset: stem(&opts.data[0]),
             decoding,
             instances: s.instances,
             mean_cost: s.mean_cost,

@@ -2,29 +2,11 @@
 //! real files.
 
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 mod support;
+use support::cli::{learner, p, text};
 use support::data_dir;
-
-fn learner(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_learner"))
-        .args(args)
-        .output()
-        .expect("learner runs")
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn p(path: &Path) -> &str {
-    path.to_str().unwrap()
-}
 
 #[test]
 fn exact_eval_matches_references_and_writes_feasible_lines() {

@@ -11,7 +11,9 @@
 //! Node convention everywhere (that of `shared/data/README.md`): node 0 is the
 //! depot, nodes `1..=n` are pickups and node `n + i` is the delivery paired with
 //! pickup `i`. A *tour* lists the `2n` customer nodes in visiting order; the
-//! route is `depot -> tour[0] -> ... -> tour[2n-1] -> depot`.
+//! route is `depot -> tour[0] -> ... -> tour[2n-1] -> depot`, its legs priced
+//! by the instance's [`Costs`] (float Euclidean unless a file says otherwise);
+//! on an open [`Route`] the last leg costs nothing.
 
 pub mod data;
 pub mod generator;
@@ -22,5 +24,5 @@ pub mod symmetry;
 pub mod tour;
 
 pub use generator::{Distribution, Generator, ProblemClass};
-pub use instance::{Instance, InstanceError, Role};
+pub use instance::{Costs, Instance, InstanceError, Role, Route};
 pub use tour::{TourError, check_tour, tour_cost};

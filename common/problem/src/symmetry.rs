@@ -31,14 +31,8 @@ pub fn symmetric_copies(instances: Vec<Instance>, symmetries: usize) -> Vec<Inst
     for inst in instances {
         let copies: Vec<_> = (1..symmetries)
             .map(|s| {
-                let map = |v: &[[f32; 2]]| -> Vec<[f32; 2]> { v.iter().map(|&p| symmetry(s, p)).collect() };
-                Instance::new(
-                    format!("{}~{s}", inst.name),
-                    symmetry(s, inst.depot()),
-                    &map(inst.pickups()),
-                    &map(inst.deliveries()),
-                )
-                .expect("a symmetry maps finite coordinates to finite ones")
+                let coords = inst.coords().iter().map(|&p| symmetry(s, p)).collect();
+                inst.with_coords_of(format!("{}~{s}", inst.name), coords)
             })
             .collect();
         out.push(inst);

@@ -72,15 +72,16 @@ pub fn check_tour(inst: &Instance, tour: &[usize]) -> Result<(), TourError> {
     Ok(())
 }
 
-/// Length of the closed route, summed edge by edge in route order in `f64`
-/// (the same order as the references' `math.hypot` sums). Does not check
-/// feasibility; node indices must be in range.
 /// The gap of `cost` to `reference` in percent: 100 (cost - reference) / reference,
 /// the figure every table and log of the project reports.
 pub fn gap_percent(cost: f64, reference: f64) -> f64 {
     100.0 * (cost - reference) / reference
 }
 
+/// Cost of the route, summed leg by leg in route order in `f64` (the same
+/// order as the references' `math.hypot` sums), by the instance's own costs
+/// (the last leg is free on an open route). Does not check feasibility; node
+/// indices must be in range.
 pub fn tour_cost(inst: &Instance, tour: &[usize]) -> f64 {
     let mut cost = 0.0;
     let mut prev = 0;

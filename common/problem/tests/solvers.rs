@@ -2,32 +2,10 @@
 //! feasibility and its bound by the nearest-neighbour tour on every shared file.
 
 mod support;
+use support::brute_force;
 
 use problem::solver::{ExactSolver, HeuristicSolver, local_search, nearest_neighbour};
-use problem::{Distribution, Generator, Instance, ProblemClass, check_tour, tour_cost};
-
-/// Minimum over every feasible order, by depth-first enumeration.
-fn brute_force(inst: &Instance) -> f64 {
-    fn go(inst: &Instance, tour: &mut Vec<usize>, used: &mut [bool], best: &mut f64) {
-        let n = inst.n_pairs();
-        if tour.len() == 2 * n {
-            *best = best.min(tour_cost(inst, tour));
-            return;
-        }
-        for v in 1..=2 * n {
-            if !used[v] && (v <= n || used[v - n]) {
-                used[v] = true;
-                tour.push(v);
-                go(inst, tour, used, best);
-                tour.pop();
-                used[v] = false;
-            }
-        }
-    }
-    let mut best = f64::INFINITY;
-    go(inst, &mut Vec::new(), &mut vec![false; inst.n_nodes()], &mut best);
-    best
-}
+use problem::{Distribution, Generator, ProblemClass, check_tour, tour_cost};
 
 #[test]
 fn dp_equals_brute_force_for_small_n() {

@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 pub mod attack;
+pub mod cli;
 pub mod procs;
 
 /// The shared instance sets (`CAADRL_DATA_DIR`, else `../shared/data` beside the repository).

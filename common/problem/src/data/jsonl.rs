@@ -1,9 +1,10 @@
 //! The JSON Lines interchange format: one instance per line,
-//! `{"name", "depot": [x, y], "pickups": [[x, y], ...], "deliveries": [...]}`,
-//! and references/solutions `{"name", "cost", "tour": [...], ...}`.
+//! `{"name", "depot": [x, y], "pickups": [[x, y], ...], "deliveries": [...]}`
+//! (and `"route": "open"` for a route that ends at its last delivery; closed
+//! when absent), and references/solutions `{"name", "cost", "tour": [...], ...}`.
 
 use super::error::{DataError, Dataset};
-use crate::instance::{Instance, InstanceError};
+use crate::instance::{Instance, InstanceError, Route};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::io::Write;
@@ -30,6 +31,10 @@ pub struct SolutionRecord {
     /// [2n] node indices, depot excluded.
     pub tour: Vec<usize>,
     pub time_s: f64,
+    /// The tour in the data file's own node labels (`["+2", "-2", ...]`), for
+    /// files that label their nodes (the TSPPD library's).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub labels: Option<Vec<String>>,
 }
 
 /// A field-level failure inside one line: (field, message).
@@ -62,6 +67,7 @@ pub fn read_solutions(path: &Path) -> Result<Dataset<SolutionRecord>, DataError>
             cost: r.cost,
             tour: r.tour,
             time_s,
+            labels: None,
         })
     }))
 }
@@ -143,11 +149,19 @@ fn parse_instance(v: &Value) -> Result<Instance, FieldError> {
     let depot = point(field(v, "depot")?, "depot")?;
     let pickups = points(field(v, "pickups")?, "pickups")?;
     let deliveries = points(field(v, "deliveries")?, "deliveries")?;
-    Instance::new(name, depot, &pickups, &deliveries).map_err(|e| match e {
+    let route = match v.get("route") {
+        None | Some(Value::Null) => Route::Closed,
+        Some(Value::String(r)) if r == "closed" => Route::Closed,
+        Some(Value::String(r)) if r == "open" => Route::Open,
+        Some(other) => return Err(at("route", format!("expected \"closed\" or \"open\", got {other}"))),
+    };
+    let inst = Instance::new(name, depot, &pickups, &deliveries).map_err(|e| match e {
         InstanceError::CountMismatch { .. } => at("deliveries", e.to_string()),
         InstanceError::Empty => at("pickups", e.to_string()),
         InstanceError::NonFinite { ref field, .. } => at(field.clone(), e.to_string()),
-    })
+        InstanceError::MatrixSize { .. } | InstanceError::BadCost { .. } => (None, e.to_string()),
+    })?;
+    Ok(inst.with_route(route))
 }
 
 fn parse_reference(v: &Value) -> Result<Reference, FieldError> {
@@ -240,12 +254,16 @@ fn points(v: &Value, name: &str) -> Result<Vec<[f32; 2]>, FieldError> {
 
 /// The interchange-format JSON object of an instance.
 pub fn instance_to_json(inst: &Instance) -> Value {
-    serde_json::json!({
+    let mut v = serde_json::json!({
         "name": inst.name,
         "depot": inst.depot(),
         "pickups": inst.pickups(),
         "deliveries": inst.deliveries(),
-    })
+    });
+    if inst.route() == Route::Open {
+        v["route"] = Value::from("open");
+    }
+    v
 }
 
 /// Writes instances as JSON Lines (coordinates in shortest round-trip `f32` form).

@@ -1,5 +1,7 @@
 //! Reading and writing instance files: the project's JSON Lines interchange
-//! format (`shared/data/README.md`) and TSPLIB PDTSP files as LKH-3 writes them.
+//! format (`shared/data/README.md`), TSPLIB PDTSP files as LKH-3 writes them,
+//! and the TSPPD library's `.tsp` files and their JSON twins ([`tsppd`]:
+//! explicit travel costs, rounded `EUC_2D`, open routes).
 //!
 //! # Bad input
 //! A reader never panics. An unreadable file is an [`DataError::Io`]. In a JSON
@@ -13,6 +15,7 @@
 mod error;
 mod jsonl;
 mod tsplib;
+pub mod tsppd;
 
 pub use error::{DataError, Dataset};
 pub use jsonl::{
@@ -20,25 +23,44 @@ pub use jsonl::{
     write_jsonl,
 };
 pub use tsplib::{TsplibInstance, parse_tsplib, read_tsplib};
+pub use tsppd::parse_tsppd;
 
 use crate::instance::Instance;
 use std::path::Path;
 
-/// Reads a data file of either format: TSPLIB when the first non-blank
-/// character is not `{` (TSPLIB files open with `NAME :` or similar), JSON
-/// Lines otherwise. A TSPLIB file yields one instance.
+/// Reads a data file of any format, picked by content:
+/// * one JSON object with `"nodes"`: the TSPPD library's JSON twin;
+/// * other JSON: the JSON Lines interchange format (many instances);
+/// * TSPLIB with `PICKUP_AND_DELIVERY_SECTION` or `TYPE : PDTSP`: LKH-3's layout;
+/// * other TSPLIB: the TSPPD library's `.tsp` (`+i`/`-i`, `PRECEDENCE_SECTION`).
+///
+/// A file of either TSPLIB form or a JSON twin yields one instance.
 pub fn read_any(path: &Path) -> Result<Dataset<Instance>, DataError> {
     let text = std::fs::read_to_string(path).map_err(|source| DataError::Io {
         path: path.to_path_buf(),
         source,
     })?;
+    let one = |instance| Dataset {
+        items: vec![instance],
+        skipped: Vec::new(),
+    };
     if text.trim_start().starts_with('{') || text.trim().is_empty() {
+        if tsppd::json::looks_like(&text) {
+            return Ok(one(tsppd::json::parse(path, &text)?));
+        }
         Ok(jsonl::parse_instances(path, &text))
+    } else if is_lkh_pdtsp(&text) {
+        Ok(one(parse_tsplib(path, &text)?.instance))
     } else {
-        let t = parse_tsplib(path, &text)?;
-        Ok(Dataset {
-            items: vec![t.instance],
-            skipped: Vec::new(),
-        })
+        Ok(one(tsppd::text::parse(path, &text)?))
     }
+}
+
+/// LKH-3's PDTSP layout, as opposed to the TSPPD library's.
+fn is_lkh_pdtsp(text: &str) -> bool {
+    text.lines().map(str::trim).any(|l| {
+        l.starts_with("PICKUP_AND_DELIVERY_SECTION")
+            || l.split_once(':')
+                .is_some_and(|(k, v)| k.trim() == "TYPE" && v.trim() == "PDTSP")
+    })
 }

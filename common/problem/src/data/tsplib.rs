@@ -118,7 +118,10 @@ pub fn parse_tsplib(path: &Path, text: &str) -> Result<TsplibInstance, DataError
                     return Err(err(
                         ln,
                         "TYPE",
-                        format!("`{value}` is not supported: this reader takes TYPE : PDTSP"),
+                        format!(
+                            "`{value}` is not supported with PICKUP_AND_DELIVERY_SECTION: LKH-3's layout has TYPE : PDTSP \
+                             (the TSPPD library's files label nodes +i/-i and have a PRECEDENCE_SECTION instead)"
+                        ),
                     ));
                 }
                 "EDGE_WEIGHT_TYPE" if value != "EUC_2D" => {

@@ -6,7 +6,12 @@
 //! one base-3 number `s = sum status_i * 3^i`. Every move (pick up i, or deliver
 //! a picked i) adds `3^i` to `s`, so visiting the states in increasing `s` is a
 //! topological order and one forward sweep computes every optimum.
-//! States: `3^n * 2n`; memory 9 bytes each (f64 cost + u8 predecessor).
+//!
+//! The last node is stored as its *pair*: the pair's status says whether the
+//! vehicle stands at its pickup (1) or its delivery (2), so `n` slots per
+//! state suffice where `2n` nodes would waste half. States: `3^n * n`; memory
+//! 9 bytes each (f64 cost + u8 predecessor pair). Costs are looked up by
+//! direction, so asymmetric matrices and open routes are solved exactly too.
 
 use super::{Dist, Solution};
 use crate::instance::Instance;
@@ -15,20 +20,15 @@ use thiserror::Error;
 #[derive(Debug, Error, PartialEq)]
 pub enum ExactError {
     #[error(
-        "the exact DP for n = {n} pairs needs {need_mib} MiB (3^{n} x {m} states x 9 bytes), over the limit of {limit_mib} MiB; \
+        "the exact DP for n = {n} pairs needs {need_mib} MiB (3^{n} x {n} states x 9 bytes), over the limit of {limit_mib} MiB; \
          use the heuristic solver, or raise the limit (--dp-memory-mib) if this machine has the memory"
     )]
-    TooLarge {
-        n: usize,
-        m: usize,
-        need_mib: u64,
-        limit_mib: u64,
-    },
+    TooLarge { n: usize, need_mib: u64, limit_mib: u64 },
 }
 
 /// Bytes the DP needs for `n` pairs (`None` when it overflows `u64`).
 pub fn dp_memory_bytes(n: usize) -> Option<u64> {
-    let states = 3u64.checked_pow(n as u32)?.checked_mul(2 * n as u64)?;
+    let states = 3u64.checked_pow(n as u32)?.checked_mul(n as u64)?;
     states.checked_mul(9)
 }
 
@@ -39,7 +39,7 @@ pub struct ExactSolver {
 }
 
 impl Default for ExactSolver {
-    /// 2 GiB: enough for n = 14 pairs (1150 MiB), not for n = 15 (3695 MiB).
+    /// 2 GiB: enough for n = 15 pairs (1848 MiB), not for n = 16 (5912 MiB).
     fn default() -> Self {
         ExactSolver {
             memory_limit_bytes: 2 << 30,
@@ -60,7 +60,6 @@ impl ExactSolver {
         if need > self.memory_limit_bytes {
             return Err(ExactError::TooLarge {
                 n,
-                m: 2 * n,
                 need_mib: need.div_ceil(1 << 20),
                 limit_mib: self.memory_limit_bytes >> 20,
             });
@@ -72,14 +71,15 @@ impl ExactSolver {
         let n = inst.n_pairs();
         self.check(n)?;
         let dist = Dist::new(inst);
-        let m = 2 * n; // customer nodes; slot v-1 holds last node v
         let pow3: Vec<usize> = (0..=n).map(|i| 3usize.pow(i as u32)).collect();
         let n_states = pow3[n];
-        let mut cost = vec![f64::INFINITY; n_states * m];
-        let mut parent = vec![u8::MAX; n_states * m];
+        // Slot i of state s: the vehicle stands at pair i's pickup or delivery.
+        let mut cost = vec![f64::INFINITY; n_states * n];
+        let mut parent = vec![u8::MAX; n_states * n];
         for i in 0..n {
-            cost[pow3[i] * m + i] = dist.get(0, i + 1);
+            cost[pow3[i] * n + i] = dist.get(0, i + 1);
         }
+        let node = |i: usize, status: u8| if status == 1 { i + 1 } else { n + i + 1 };
         let mut status = vec![0u8; n];
         for s in 0..n_states {
             // Decode the base-3 digits of s.
@@ -88,51 +88,49 @@ impl ExactSolver {
                 *st = (r % 3) as u8;
                 r /= 3;
             }
-            let row = s * m;
-            for slot in 0..m {
-                let c = cost[row + slot];
+            let row = s * n;
+            for last in 0..n {
+                let c = cost[row + last];
                 if !c.is_finite() {
                     continue;
                 }
-                let v = slot + 1;
+                let v = node(last, status[last]);
                 for (i, &st) in status.iter().enumerate() {
-                    let u = match st {
-                        0 => i + 1,     // pick up i
-                        1 => n + i + 1, // deliver i
-                        _ => continue,
-                    };
-                    let t = (s + pow3[i]) * m + (u - 1);
-                    let nc = c + dist.get(v, u);
+                    if st == 2 {
+                        continue;
+                    }
+                    let t = (s + pow3[i]) * n + i;
+                    let nc = c + dist.get(v, node(i, st + 1));
                     if nc < cost[t] {
                         cost[t] = nc;
-                        parent[t] = slot as u8;
+                        parent[t] = last as u8;
                     }
                 }
             }
         }
         let full = n_states - 1;
-        let (mut slot, best) = (0..m)
-            .map(|slot| (slot, cost[full * m + slot] + dist.get(slot + 1, 0)))
+        let (mut last, best) = (0..n)
+            .map(|i| (i, cost[full * n + i] + dist.get(n + i + 1, 0)))
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .expect("n >= 1");
-        // Walk the predecessors back from the full state.
-        let mut tour = Vec::with_capacity(m);
+        // Walk the predecessors back from the full state: the digit of `last`
+        // in `s` says which of its pair's nodes the vehicle stood at.
+        let mut tour = Vec::with_capacity(2 * n);
         let mut s = full;
         loop {
-            let v = slot + 1;
-            tour.push(v);
-            let i = if v <= n { v - 1 } else { v - n - 1 };
-            let p = parent[s * m + slot];
-            s -= pow3[i];
+            let digit = (s / pow3[last] % 3) as u8;
+            tour.push(node(last, digit));
+            let p = parent[s * n + last];
+            s -= pow3[last];
             if s == 0 {
                 break;
             }
-            slot = p as usize;
+            last = p as usize;
         }
         tour.reverse();
         // Report the cost summed in route order, like every other solver.
         let cost = crate::tour::tour_cost(inst, &tour);
-        debug_assert!((cost - best).abs() < 1e-9);
+        debug_assert!((cost - best).abs() < 1e-9 * best.max(1.0));
         Ok(Solution { tour, cost })
     }
 }
@@ -144,9 +142,14 @@ mod tests {
     #[test]
     fn refuses_before_allocating() {
         let solver = ExactSolver::with_limit_mib(100);
-        assert!(solver.check(11).is_ok()); // 3^11 * 22 * 9 B = 33.4 MiB
+        assert!(solver.check(12).is_ok()); // 3^12 * 12 * 9 B = 54.7 MiB
         let e = solver.check(13).unwrap_err();
-        assert!(e.to_string().contains("n = 13 pairs needs 356 MiB"), "{e}");
+        assert!(e.to_string().contains("n = 13 pairs needs 178 MiB"), "{e}");
+        assert!(
+            ExactSolver::default().check(15).is_ok(),
+            "the TSPPD library's largest real instances"
+        );
+        assert!(ExactSolver::default().check(16).is_err());
         assert!(ExactSolver::default().check(40).is_err());
     }
 }

@@ -17,6 +17,11 @@
 //!   a tour that sweeps the pickup and the delivery clusters in the wrong
 //!   rotation into the right one, which no single 2-opt can do without first
 //!   breaking precedence or getting longer.
+//!
+//! On asymmetric costs (travel-time matrices, open routes) a reversal also
+//! changes the cost of the legs inside the segment; prefix sums of the
+//! route's legs, forwards and backwards, price that in O(1) per move and are
+//! refreshed after every applied move. Symmetric instances skip them.
 
 use super::Dist;
 use crate::instance::Instance;
@@ -37,6 +42,8 @@ pub(crate) fn local_search_with(dist: &Dist, n: usize, tour: &[usize]) -> Vec<us
         dist,
         n,
         pos: vec![0; route.len()],
+        forward: Vec::new(),
+        backward: Vec::new(),
         route,
     };
     ls.reindex();
@@ -127,6 +134,10 @@ struct Search<'a> {
     route: Vec<usize>,
     /// pos[node] = index in route.
     pos: Vec<usize>,
+    /// Asymmetric costs only: forward[t] = cost of the legs route[0] -> ... ->
+    /// route[t]; backward[t] the same legs travelled the other way.
+    forward: Vec<f64>,
+    backward: Vec<f64>,
 }
 
 impl Search<'_> {
@@ -134,6 +145,30 @@ impl Search<'_> {
         for (i, &v) in self.route.iter().enumerate() {
             self.pos[v] = i;
         }
+        self.refresh_legs();
+    }
+
+    fn refresh_legs(&mut self) {
+        if self.dist.symmetric {
+            return;
+        }
+        let l = self.route.len();
+        self.forward.resize(l, 0.0);
+        self.backward.resize(l, 0.0);
+        for t in 1..l {
+            let (a, b) = (self.route[t - 1], self.route[t]);
+            self.forward[t] = self.forward[t - 1] + self.dist.get(a, b);
+            self.backward[t] = self.backward[t - 1] + self.dist.get(b, a);
+        }
+    }
+
+    /// How much the legs inside `route[i..=j]` change when it is reversed:
+    /// zero on symmetric costs.
+    fn reversal(&self, i: usize, j: usize) -> f64 {
+        if self.dist.symmetric {
+            return 0.0;
+        }
+        (self.backward[j] - self.backward[i]) - (self.forward[j] - self.forward[i])
     }
 
     fn d(&self, a: usize, b: usize) -> f64 {
@@ -162,12 +197,16 @@ impl Search<'_> {
                     break; // its pickup is inside: reversing would break the pair
                 }
                 let (a, vi, b) = (self.route[i - 1], self.route[i], self.at(j + 1));
-                let delta = self.d(a, vj) + self.d(vi, b) - self.d(a, vi) - self.d(vj, b);
+                let mut delta = self.d(a, vj) + self.d(vi, b) - self.d(a, vi) - self.d(vj, b);
+                if !self.dist.symmetric {
+                    delta += self.reversal(i, j);
+                }
                 if delta < -EPS {
                     self.route[i..=j].reverse();
                     for k in i..=j {
                         self.pos[self.route[k]] = k;
                     }
+                    self.refresh_legs();
                     improved = true;
                 }
             }
@@ -191,13 +230,17 @@ impl Search<'_> {
                         break; // B = route[j+1..=k] holds a complete pair
                     }
                     let f = self.at(k + 1);
-                    let delta = self.d(a, c) + self.d(b, e) + self.d(d, f) - base - self.d(e, f);
+                    let mut delta = self.d(a, c) + self.d(b, e) + self.d(d, f) - base - self.d(e, f);
+                    if !self.dist.symmetric {
+                        delta += self.reversal(i, j) + self.reversal(j + 1, k);
+                    }
                     if delta < -EPS {
                         self.route[i..=j].reverse();
                         self.route[j + 1..=k].reverse();
                         for p in i..=k {
                             self.pos[self.route[p]] = p;
                         }
+                        self.refresh_legs();
                         return true; // indices above are stale now
                     }
                 }

@@ -1,7 +1,7 @@
 //! Classical solvers: they give every learned policy's gap its meaning.
 //!
 //! * [`exact`]: dynamic programming over (last node, pair states), optimal for
-//!   small instances (n <= 12 pairs by default memory limits).
+//!   small instances (n <= 15 pairs at the default memory limit).
 //! * [`nearest_neighbour`]: the data README's "greedy" construction.
 //! * [`heuristic`]: cheapest feasible pair insertion, then precedence-preserving
 //!   local search until no move improves; any size.
@@ -14,18 +14,20 @@ pub use exact::{ExactError, ExactSolver, dp_memory_bytes};
 pub use heuristic::{HeuristicSolver, cheapest_insertion, nearest_neighbour};
 pub use local_search::local_search;
 
-/// A feasible tour (depot excluded) and its closed-route cost.
+/// A feasible tour (depot excluded) and its route's cost.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Solution {
     pub tour: Vec<usize>,
     pub cost: f64,
 }
 
-/// A dense distance matrix, indexed by node.
+/// A dense cost matrix, indexed by node: `get(a, b)` prices the leg a -> b.
 #[derive(Clone, Debug)]
 pub(crate) struct Dist {
     m: usize,
     d: Vec<f64>,
+    /// Every leg costs the same both ways (see [`crate::Instance::is_symmetric`]).
+    pub(crate) symmetric: bool,
 }
 
 impl Dist {
@@ -33,6 +35,7 @@ impl Dist {
         Dist {
             m: inst.n_nodes(),
             d: inst.distance_matrix(),
+            symmetric: inst.is_symmetric(),
         }
     }
 

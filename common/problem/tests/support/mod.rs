@@ -2,7 +2,7 @@
 //! generated instances (the training crate's tests include this file too).
 #![allow(dead_code)]
 
-use problem::{Distribution, Generator, Instance, ProblemClass};
+use problem::{Distribution, Generator, Instance, ProblemClass, tour_cost};
 use std::path::PathBuf;
 
 /// The shared data folder: `$CAADRL_DATA_DIR`, else `shared/data` beside the
@@ -52,4 +52,27 @@ pub fn shared_set(class: &str) -> (Vec<problem::Instance>, Vec<problem::data::Re
 
 pub fn instances(n: usize, dist: Distribution, seed: u64, count: usize) -> Vec<Instance> {
     Generator::new(ProblemClass::new(n, dist), seed).take(count).collect()
+}
+
+/// Minimum over every feasible order, by depth-first enumeration.
+pub fn brute_force(inst: &Instance) -> f64 {
+    fn go(inst: &Instance, tour: &mut Vec<usize>, used: &mut [bool], best: &mut f64) {
+        let n = inst.n_pairs();
+        if tour.len() == 2 * n {
+            *best = best.min(tour_cost(inst, tour));
+            return;
+        }
+        for v in 1..=2 * n {
+            if !used[v] && (v <= n || used[v - n]) {
+                used[v] = true;
+                tour.push(v);
+                go(inst, tour, used, best);
+                tour.pop();
+                used[v] = false;
+            }
+        }
+    }
+    let mut best = f64::INFINITY;
+    go(inst, &mut Vec::new(), &mut vec![false; inst.n_nodes()], &mut best);
+    best
 }
