@@ -39,6 +39,7 @@ mod tests {
             instances: vec![v1::Instance {
                 name: "i".into(),
                 coords: vec![0.5, 0.5, 0.1, 0.2, 0.3, 0.4],
+                open_route: false,
             }],
             rollouts: vec![v1::Rollout {
                 actions: vec![1, 2],

@@ -3,7 +3,7 @@
 //! the README's order, so a (distribution, n, seed) triple names the same
 //! instances everywhere, including the public validation files.
 
-use crate::instance::Instance;
+use crate::instance::{Instance, Route};
 use crate::rng::Pcg64;
 use std::fmt;
 use std::str::FromStr;
@@ -60,18 +60,30 @@ impl FromStr for Distribution {
     }
 }
 
-/// An instance class such as `pdp20-cluster`: `pdpM` has M = 2n customer nodes.
+/// An instance class such as `pdp20-cluster`: `pdpM` has M = 2n customer
+/// nodes; a suffix `-open` (`pdp30-uniform-open`) makes every route end at its
+/// last delivery, the reward of couriers who do not return.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct ProblemClass {
     /// Number of pickup-delivery pairs n (M / 2).
     pub n_pairs: usize,
     pub distribution: Distribution,
+    pub route: Route,
 }
 
 impl ProblemClass {
+    /// A class of closed tours, the paper's setting.
     pub fn new(n_pairs: usize, distribution: Distribution) -> Self {
-        ProblemClass { n_pairs, distribution }
+        ProblemClass {
+            n_pairs,
+            distribution,
+            route: Route::Closed,
+        }
+    }
+
+    pub fn with_route(self, route: Route) -> Self {
+        ProblemClass { route, ..self }
     }
 
     /// Number of customer nodes M = 2n.
@@ -82,18 +94,28 @@ impl ProblemClass {
 
 impl fmt::Display for ProblemClass {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "pdp{}-{}", self.customers(), self.distribution)
+        write!(f, "pdp{}-{}", self.customers(), self.distribution)?;
+        match self.route {
+            Route::Closed => Ok(()),
+            Route::Open => f.write_str("-open"),
+        }
     }
 }
 
 impl FromStr for ProblemClass {
     type Err = String;
-    /// Parses `pdpM-DIST` (for example `pdp20-cluster`); M must be even and >= 2.
+    /// Parses `pdpM-DIST` or `pdpM-DIST-open` (for example `pdp20-cluster`);
+    /// M must be even and >= 2.
     fn from_str(s: &str) -> Result<Self, String> {
         let usage = || {
             format!(
-                "`{s}` is not a problem class: expected pdpM-cluster or pdpM-uniform with M even, e.g. pdp20-cluster"
+                "`{s}` is not a problem class: expected pdpM-cluster or pdpM-uniform with M even, \
+                 e.g. pdp20-cluster, and -open for routes that end at their last delivery (pdp30-uniform-open)"
             )
+        };
+        let (s, route) = match s.strip_suffix("-open") {
+            Some(closed) => (closed, Route::Open),
+            None => (s, Route::Closed),
         };
         let rest = s.strip_prefix("pdp").ok_or_else(usage)?;
         let (m, dist) = rest.split_once('-').ok_or_else(usage)?;
@@ -103,7 +125,7 @@ impl FromStr for ProblemClass {
                 "`{s}`: pdpM needs an even number M >= 2 of customer nodes (M = 2n)"
             ));
         }
-        Ok(ProblemClass::new(m / 2, dist.parse()?))
+        Ok(ProblemClass::new(m / 2, dist.parse()?).with_route(route))
     }
 }
 
@@ -175,7 +197,9 @@ impl Generator {
         };
         let name = format!("{}-{:04}", self.prefix, self.counter);
         self.counter += 1;
-        Instance::new(name, depot, &pickups, &deliveries).expect("generated coordinates are finite and paired")
+        Instance::new(name, depot, &pickups, &deliveries)
+            .expect("generated coordinates are finite and paired")
+            .with_route(self.class.route)
     }
 }
 
@@ -207,6 +231,17 @@ mod tests {
         assert!("pdp21-cluster".parse::<ProblemClass>().unwrap_err().contains("even"));
         assert!("pdp20-gauss".parse::<ProblemClass>().unwrap_err().contains("gauss"));
         assert!("tsp20".parse::<ProblemClass>().is_err());
+        let open: ProblemClass = "pdp30-uniform-open".parse().unwrap();
+        assert_eq!(
+            open,
+            ProblemClass::new(15, Distribution::Uniform).with_route(Route::Open)
+        );
+        assert_eq!(open.to_string(), "pdp30-uniform-open");
+        // The same coordinates as the closed class, priced without the way back.
+        let a = Generator::new(open, 5).next_instance();
+        let b = Generator::new(ProblemClass::new(15, Distribution::Uniform), 5).next_instance();
+        assert_eq!((a.coords(), a.route()), (b.coords(), Route::Open));
+        assert!("pdp30-uniform-closed".parse::<ProblemClass>().is_err());
     }
 
     #[test]

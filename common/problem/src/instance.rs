@@ -52,7 +52,7 @@ pub enum Costs {
 }
 
 /// Whether the route returns to the depot.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
 pub enum Route {
     /// `depot -> tour -> depot`: the paper's closed tour.
     #[default]

@@ -6,6 +6,7 @@
 //! where tests can reach it.
 
 use policy::sampling::ActorBatch;
+use problem::Route;
 use problem::tour::{TourError, check_tour, tour_cost};
 use std::collections::VecDeque;
 
@@ -133,6 +134,23 @@ pub fn validate(batch: &ActorBatch, n_pairs: usize, per_instance: usize) -> Resu
     Ok(())
 }
 
+/// Every instance has the run's route: an actor of another class priced its
+/// tours with or without the way back, so its rewards mean something else.
+pub fn validate_route(batch: &ActorBatch, route: Route) -> Result<(), Rejection> {
+    match batch.instances.iter().find(|i| i.route() != route) {
+        None => Ok(()),
+        Some(i) => Err(reject(
+            RejectReason::WrongSize,
+            format!(
+                "instance {}: its route is {}, the run's class has {} routes",
+                i.name,
+                i.route().name(),
+                route.name()
+            ),
+        )),
+    }
+}
+
 /// Checks that a batch holds groups of `symmetries` instances, each an
 /// instance followed by its images under the unit square's symmetries 1, 2,
 /// ... (what [`problem::symmetry::symmetric_copies`] makes): the groups whose
@@ -206,6 +224,8 @@ pub struct Assembler {
     /// Batches are split only at group boundaries, given that `batch_size`
     /// and every accepted batch's size are multiples of it.
     pub symmetries: usize,
+    /// The run's route: a batch of the other kind was priced differently.
+    pub route: Route,
     pending: VecDeque<ActorBatch>,
     pending_instances: usize,
     pub accounting: Accounting,
@@ -225,6 +245,7 @@ impl Assembler {
             batch_size: batch_size.max(1),
             max_staleness,
             symmetries: 1,
+            route: Route::Closed,
             pending: VecDeque::new(),
             pending_instances: 0,
             accounting: Accounting::default(),
@@ -237,11 +258,18 @@ impl Assembler {
         self
     }
 
+    /// Expects instances of `route` (the run's class: `-open` or not).
+    pub fn with_route(mut self, route: Route) -> Self {
+        self.route = route;
+        self
+    }
+
     /// Validates and queues a batch received while the learner is at `version`.
     pub fn offer(&mut self, batch: ActorBatch, version: u64, n_pairs: usize, per_instance: usize) -> Offer {
         self.accounting.received += batch.trajectories() as u64;
-        let checked =
-            validate(&batch, n_pairs, per_instance).and_then(|()| validate_symmetric(&batch, self.symmetries));
+        let checked = validate(&batch, n_pairs, per_instance)
+            .and_then(|()| validate_route(&batch, self.route))
+            .and_then(|()| validate_symmetric(&batch, self.symmetries));
         if let Err(r) = checked {
             let idx = RejectReason::ALL.iter().position(|x| *x == r.reason).expect("listed");
             self.accounting.rejected[idx] += batch.trajectories() as u64;

@@ -5,7 +5,7 @@
 use crate::intake::{RejectReason, Rejection};
 use policy::sampling::ActorBatch;
 use policy::{InputFeatures, Mixture, Norm, PolicyConfig, PomoStart, Variant};
-use problem::instance::{Instance, InstanceError};
+use problem::instance::{Instance, InstanceError, Route};
 use proto::v1;
 
 /// A peer speaking another protocol version, or about another run.
@@ -62,7 +62,7 @@ pub fn batch_from_wire(m: &v1::TrajectoryBatch) -> Result<ActorBatch, Rejection>
             },
             detail: format!("instance {k}: {e}"),
         })?;
-        instances.push(inst);
+        instances.push(inst.with_route(if i.open_route { Route::Open } else { Route::Closed }));
     }
     Ok(ActorBatch {
         actor_id: m.actor_id,
@@ -96,6 +96,7 @@ pub fn batch_to_wire(b: &ActorBatch, run: &str, sequence: u64, mean_p_stay: f64)
             .map(|i| v1::Instance {
                 name: i.name.clone(),
                 coords: i.coords().iter().flatten().copied().collect(),
+                open_route: i.route() == Route::Open,
             })
             .collect(),
         rollouts: (0..b.actions.len())
@@ -179,6 +180,16 @@ mod tests {
         let bytes = batch_to_wire(&b, "run", 9, 0.5).encode_to_vec();
         let back = batch_from_wire(&v1::TrajectoryBatch::decode(&bytes[..]).unwrap()).unwrap();
         assert_eq!(back, b);
+        let mut open = b.clone();
+        open.instances[1] = open.instances[1].clone().with_route(problem::Route::Open);
+        let bytes = batch_to_wire(&open, "run", 9, 0.5).encode_to_vec();
+        let back = batch_from_wire(&v1::TrajectoryBatch::decode(&bytes[..]).unwrap()).unwrap();
+        assert_eq!(
+            back.instances[1].route(),
+            problem::Route::Open,
+            "the route crosses the wire"
+        );
+        assert_eq!(back, open);
         let cfg = PolicyConfig {
             variant: Variant::NoEncoder,
             mixture: Mixture::Plain,
@@ -199,6 +210,7 @@ mod tests {
         m.instances.push(v1::Instance {
             name: "x".into(),
             coords: vec![0.5, 0.5, 0.1, f32::NAN, 0.3, 0.4],
+            open_route: false,
         });
         let r = batch_from_wire(&m).unwrap_err();
         assert_eq!(r.reason, RejectReason::NonFinite);

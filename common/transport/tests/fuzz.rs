@@ -42,6 +42,7 @@ fn valid_batch() -> v1::TrajectoryBatch {
         .map(|k| v1::Instance {
             name: format!("i{k}"),
             coords: coords(k as f32),
+            open_route: false,
         })
         .collect();
     let tour: Vec<u32> = (1..=8).collect();

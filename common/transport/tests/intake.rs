@@ -3,7 +3,7 @@
 
 use policy::sampling::ActorBatch;
 use problem::solver::nearest_neighbour;
-use problem::{Distribution, Generator, ProblemClass, tour_cost};
+use problem::{Distribution, Generator, ProblemClass, Route, tour_cost};
 use transport::intake::{Assembler, Offer, RejectReason, validate};
 
 const N: usize = 4;
@@ -77,6 +77,45 @@ fn honest_batches_pass_and_each_kind_of_bad_one_is_named() {
     let mut b = good;
     b.costs[1] *= 0.9; // claims a shorter tour than it is
     assert_eq!(reason(&b), RejectReason::WrongCost);
+}
+
+/// An honest batch of an open-route class: the tours priced without the way back.
+fn honest_open(actor: u32, seed: u64) -> ActorBatch {
+    let mut b = honest(actor, 0, 2, seed);
+    for inst in &mut b.instances {
+        *inst = inst.clone().with_route(Route::Open);
+    }
+    for (k, tour) in b.actions.iter().enumerate() {
+        b.costs[k] = tour_cost(&b.instances[k / P], tour);
+    }
+    b
+}
+
+#[test]
+fn a_run_takes_only_batches_of_its_own_route() {
+    let open = honest_open(1, 1);
+    assert!(open.costs[0] < honest(1, 0, 2, 1).costs[0], "the last leg is free");
+    assert_eq!(validate(&open, N, P), Ok(()), "open costs match open instances");
+    let mut closed_run = Assembler::new(2, 0);
+    let Offer::Rejected(r) = closed_run.offer(open.clone(), 0, N, P) else {
+        panic!("a closed run must refuse open routes");
+    };
+    assert_eq!(r.reason, RejectReason::WrongSize);
+    assert!(
+        r.detail
+            .contains("its route is open, the run's class has closed routes"),
+        "{r}"
+    );
+    let mut open_run = Assembler::new(2, 0).with_route(Route::Open);
+    assert_eq!(open_run.offer(open.clone(), 0, N, P), Offer::Queued);
+    assert!(matches!(
+        open_run.offer(honest(2, 0, 2, 2), 0, N, P),
+        Offer::Rejected(_)
+    ));
+    // Open instances claiming their closed lengths are caught by the cost check.
+    let mut lying = open;
+    lying.costs = honest(1, 0, 2, 1).costs;
+    assert_eq!(reason(&lying), RejectReason::WrongCost);
 }
 
 #[test]

@@ -62,7 +62,9 @@ impl<'a> Server<'a> {
         let intake = Intake {
             n,
             per_instance,
-            assembler: Assembler::new(cfg.batch_size, cfg.max_staleness).with_symmetries(cfg.optim.symmetries),
+            assembler: Assembler::new(cfg.batch_size, cfg.max_staleness)
+                .with_symmetries(cfg.optim.symmetries)
+                .with_route(cfg.problem.route),
             actors: BTreeMap::new(),
             p_stay: Vec::new(),
             events: Vec::new(),

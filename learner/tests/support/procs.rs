@@ -260,6 +260,7 @@ pub fn batch(run: &str, count: usize) -> (Vec<problem::Instance>, proto::v1::Tra
             .map(|i| proto::v1::Instance {
                 name: i.name.clone(),
                 coords: i.coords().iter().flatten().copied().collect(),
+                open_route: false,
             })
             .collect(),
         rollouts,
