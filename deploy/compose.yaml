@@ -1,8 +1,9 @@
 # One host, gRPC between containers: a learner and a scalable actor service.
 #   openssl rand -hex 32 > deploy/token            # the shared auth token
-#   docker compose -f deploy/compose.yaml up --build --scale actor=3
+#   docker compose -p caadrl -f deploy/compose.yaml up --build --scale actor=3
 # Checkpoints and MCAP logs land in the `runs` volume (runs/default in it).
-name: caadrl
+# (No top-level `name:`: docker-compose 1.x, Debian's, refuses it; give -p.)
+# deploy/container-test.sh runs this file with an override of its own.
 services:
   learner:
     build:
