@@ -84,6 +84,29 @@ pub struct ServeConfig {
     pub max_actors: usize,
     /// The largest gRPC message either way, in MiB (weights of the default model: 7.6 MB).
     pub max_message_mib: usize,
+    /// What changed when, for a policy trained over several invocations
+    /// (`[[history]]` in checkpoints/CLASS/train.toml): a record, not a
+    /// setting. The learner acts on none of it and keeps it in LOG_DIR/run.toml.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub history: Vec<HistoryEntry>,
+}
+
+/// One change in a shipped policy's training, from the step it applied.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HistoryEntry {
+    /// The first learner step trained under the change.
+    pub from_step: u64,
+    /// What changed (settings, a fresh optimiser, a fork kept).
+    pub change: String,
+    /// What the curve showed that called for it.
+    pub why: String,
+    /// The invocation that made it, where it was not `checkpoints/train.sh CLASS`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command: Option<String>,
+    /// The day it ran (YYYY-MM-DD).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub date: Option<String>,
 }
 
 impl Default for ServeConfig {
@@ -122,6 +145,7 @@ impl Default for ServeConfig {
             tls_client_ca: None,
             max_actors: 256,
             max_message_mib: 256,
+            history: Vec::new(),
         }
     }
 }

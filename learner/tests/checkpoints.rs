@@ -1,7 +1,8 @@
 //! The shipped policies: every `checkpoints/CLASS/` loads, decodes its
 //! validation set into feasible tours, and gives the greedy gap that
 //! `checkpoints/README.md` states for it (to 0.05 percentage points), so the
-//! README's figures stay measured ones.
+//! README's figures stay measured ones; and every `train.toml` is a run the
+//! learner accepts, its `[[history]]` running forward to the shipped step.
 
 mod support;
 use std::path::{Path, PathBuf};
@@ -42,6 +43,73 @@ fn stated() -> Vec<(String, f64)> {
         .collect()
 }
 
+/// The shared set of the class, or, for a class the shared data lacks (open
+/// routes), the project's own in docs/validation/ (with its references beside it).
+fn validation_set(class: &str) -> PathBuf {
+    let shared = data_dir().join(format!("{class}-v.jsonl"));
+    if shared.exists() {
+        return shared;
+    }
+    let own = root().join(format!("docs/validation/{class}-own.jsonl"));
+    assert!(
+        own.exists(),
+        "{class}: neither {} nor {}",
+        shared.display(),
+        own.display()
+    );
+    own
+}
+
+#[test]
+fn every_train_toml_loads_and_its_history_runs_forward_to_the_shipped_step() {
+    let mut seen = 0;
+    for e in std::fs::read_dir(root().join("checkpoints"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+    {
+        let (toml_path, state) = (e.path().join("train.toml"), e.path().join("state.json"));
+        if !toml_path.is_file() {
+            continue;
+        }
+        let class = e.file_name().to_string_lossy().to_string();
+        let o = Command::new(env!("CARGO_BIN_EXE_learner"))
+            .current_dir(root())
+            .arg("--config")
+            .arg(&toml_path)
+            .arg("--print-config")
+            .output()
+            .unwrap();
+        let printed = String::from_utf8_lossy(&o.stdout).to_string();
+        assert!(o.status.success(), "{class}: {}", String::from_utf8_lossy(&o.stderr));
+        let config: toml::Value = toml::from_str(&printed).unwrap();
+        assert_eq!(
+            config["problem"].as_str(),
+            Some(class.as_str()),
+            "{class}: trains another class"
+        );
+        let steps: Vec<u64> = config
+            .get("history")
+            .and_then(|h| h.as_array())
+            .map(|h| h.iter().map(|e| e["from_step"].as_integer().unwrap() as u64).collect())
+            .unwrap_or_default();
+        assert!(!steps.is_empty(), "{class}: train.toml has no [[history]]");
+        assert!(
+            steps.windows(2).all(|w| w[0] < w[1]),
+            "{class}: history out of order: {steps:?}"
+        );
+        if state.is_file() {
+            let shipped: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
+            let step = shipped["step"].as_u64().unwrap();
+            assert!(
+                *steps.last().unwrap() <= step,
+                "{class}: history at {steps:?}, shipped step {step}"
+            );
+        }
+        seen += 1;
+    }
+    assert!(seen >= 4, "only {seen} train.toml files found");
+}
+
 #[test]
 fn every_shipped_policy_gives_the_greedy_gap_the_readme_states() {
     let table = stated();
@@ -57,7 +125,7 @@ fn every_shipped_policy_gives_the_greedy_gap_the_readme_states() {
     assert_eq!(shipped, listed, "checkpoints/ and its README's table disagree");
     for (class, gap) in &table {
         let dir = root().join("checkpoints").join(class);
-        let data = data_dir().join(format!("{class}-v.jsonl"));
+        let data = validation_set(class);
         let out = tempfile::NamedTempFile::new().unwrap();
         let o = Command::new(env!("CARGO_BIN_EXE_learner"))
             .args(["eval", "--solver", "model", "--decode", "greedy", "--checkpoint"])
