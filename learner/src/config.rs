@@ -164,7 +164,8 @@ pub struct ServeArgs {
     /// Address the gRPC server binds.
     #[arg(long, value_name = "ADDR")]
     pub bind: Option<String>,
-    /// Problem class and distribution, e.g. pdp20-cluster.
+    /// Problem class and distribution, e.g. pdp20-cluster; a trailing -open
+    /// (pdp30-uniform-open) trains routes that end at their last delivery.
     #[arg(long, value_name = "CLASS")]
     pub problem: Option<ProblemClass>,
     /// Instances per learner step, each with n POMO rollouts.

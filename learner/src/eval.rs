@@ -29,6 +29,18 @@ pub enum SolverKind {
     Model,
 }
 
+/// Where the policy reads its coordinates from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Coords {
+    /// The file's coordinates (scaled into the unit square).
+    #[default]
+    Given,
+    /// Points fitted to the instance's own costs (classical MDS of its travel
+    /// times): for files whose costs are not the coordinates' distances, or
+    /// that have no coordinates (a TSPPD JSON twin).
+    Fitted,
+}
+
 /// How the model solver decodes.
 #[derive(Clone, Debug)]
 pub struct ModelOptions {
@@ -41,6 +53,7 @@ pub struct ModelOptions {
     /// copies x rollouts x nodes stays near two million decoding entries.
     pub chunk: Option<usize>,
     pub backend: Backend,
+    pub coords: Coords,
 }
 
 #[derive(Clone, Debug)]
@@ -210,7 +223,7 @@ pub fn solve(kind: SolverKind, exact: &ExactSolver, inst: &Instance) -> Result<S
 
 pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
     let files = data_files(&opts.data)?;
-    let (instances, skipped_lines) = read_data(&files, opts.skip_bad)?;
+    let (mut instances, skipped_lines) = read_data(&files, opts.skip_bad)?;
     if instances.is_empty() {
         bail!("{}: no instances to evaluate", opts.data_label());
     }
@@ -226,10 +239,18 @@ pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
     let start = Instant::now();
     let solved: Vec<Result<SolutionRecord>> = if opts.solver == SolverKind::Model {
         let m = opts.model.as_ref().context("the model solver needs --checkpoint DIR")?;
+        if m.coords == Coords::Fitted {
+            let placed: Vec<Instance> = instances
+                .iter()
+                .map(|i| i.placed_at(problem::embed::fitted_coords(i)))
+                .collect();
+            instances = placed;
+        }
         if let Some(i) = instances.iter().find(|i| !i.has_coords()) {
             bail!(
                 "instance {} has travel costs but no coordinates (a TSPPD JSON twin?): the policy reads \
-                 coordinates, so give it the .tsp form, or use --solver exact or heuristic",
+                 coordinates, so give it the .tsp form, or --coords fitted (points fitted to its costs), \
+                 or use --solver exact or heuristic",
                 i.name
             );
         }

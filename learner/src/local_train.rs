@@ -141,6 +141,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
             seed: 0,
             chunk: None,
             backend: Backend::Flex,
+            coords: Default::default(),
         };
         let recs = crate::eval::solve_with_model(&insts, &m, &ProgressBar::hidden())?;
         let mean = recs.iter().map(|r| r.cost).sum::<f64>() / recs.len() as f64;

@@ -110,6 +110,13 @@ enum Command {
         /// Model solver: burn backend (flex, or ndarray / wgpu when built with those features).
         #[arg(long, default_value = "flex")]
         backend: Backend,
+        /// Model solver: the coordinates the policy reads. `fitted` places the
+        /// nodes where Euclidean distances best match the file's own costs
+        /// (classical MDS), for travel-time matrices that the coordinates match
+        /// poorly, or files without coordinates; tours are scored by the costs
+        /// either way.
+        #[arg(long, value_enum, default_value_t = learner::eval::Coords::Given)]
+        coords: learner::eval::Coords,
     },
     /// Measure one speed figure with the default model; prints one JSON line.
     ///
@@ -200,6 +207,7 @@ fn main() -> Result<()> {
             seed,
             chunk,
             backend,
+            coords,
         } => {
             if let Some(t) = threads {
                 rayon::ThreadPoolBuilder::new().num_threads(t.max(1)).build_global()?;
@@ -221,6 +229,7 @@ fn main() -> Result<()> {
                     seed,
                     chunk,
                     backend,
+                    coords,
                 }),
             };
             let summary = learner::eval::run(&opts)?;

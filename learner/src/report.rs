@@ -108,6 +108,7 @@ impl Case {
                     seed: self.seed,
                     chunk: None,
                     backend: Backend::Flex,
+                    coords: Default::default(),
                 })
             }
             _ => {

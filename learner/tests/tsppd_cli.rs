@@ -124,6 +124,29 @@ fn the_policy_solves_files_with_coordinates_and_refuses_a_twin_without() {
         "{}",
         text(&o)
     );
+    // Points fitted to its travel times stand in for the coordinates it lacks.
+    let fitted = dir.path().join("fitted.jsonl");
+    let o = learner(&[
+        "eval",
+        "--data",
+        p(&lib.join("meal-2.json")),
+        "--solver",
+        "model",
+        "--checkpoint",
+        p(&policy),
+        "--coords",
+        "fitted",
+        "--out",
+        p(&fitted),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let line = &read_solutions(&fitted).unwrap().strict().unwrap()[0];
+    let twin = &read_any(&lib.join("meal-2.json")).unwrap().items[0];
+    assert_eq!(
+        line.cost,
+        problem::tour::checked_cost(twin, &line.tour).unwrap(),
+        "scored by the travel times"
+    );
 }
 
 #[test]

@@ -181,6 +181,17 @@ impl Instance {
         }
     }
 
+    /// The same instance with its nodes placed at `coords` (fitted to its
+    /// costs, say: [`crate::embed::fitted_coords`]); the costs stay its own.
+    pub fn placed_at(&self, coords: Vec<[f32; 2]>) -> Self {
+        assert_eq!(coords.len(), self.coords.len(), "one point per node");
+        Instance {
+            coords,
+            coords_given: true,
+            ..self.clone()
+        }
+    }
+
     pub fn costs(&self) -> &Costs {
         &self.costs
     }

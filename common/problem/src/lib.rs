@@ -16,6 +16,7 @@
 //! on an open [`Route`] the last leg costs nothing.
 
 pub mod data;
+pub mod embed;
 pub mod generator;
 pub mod instance;
 pub mod rng;

@@ -46,6 +46,7 @@ impl Validation {
             seed: 0,
             chunk: None,
             backend: Backend::Flex,
+            coords: Default::default(),
         };
         let t = Instant::now();
         let policy = learner.inference_model();
