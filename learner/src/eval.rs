@@ -380,7 +380,9 @@ impl EvalSummary {
             opts.data_label(),
             self.instances,
             if self.skipped_lines > 0 {
-                format!(", {} bad lines or files skipped", self.skipped_lines)
+                let one_file = matches!(opts.data.as_slice(), [f] if !f.is_dir());
+                let what = if one_file { "bad lines" } else { "bad lines or files" };
+                format!(", {} {what} skipped", self.skipped_lines)
             } else {
                 String::new()
             },

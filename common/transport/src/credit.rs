@@ -50,6 +50,11 @@ struct Account {
     granted: u64,
     /// Granted and not yet delivered, as far as the learner can tell.
     owed: u64,
+    /// Written off by [`Ledger::expire`] and not delivered since: a batch
+    /// arriving late is this credit's, not the credit granted in its place.
+    /// (Counting it against the new grant would leave the actor a batch ahead
+    /// of the learner for good, one batch dropped stale every step.)
+    written_off: u64,
     min_version: u64,
     /// Since when the actor could have delivered (its last delivery, or the
     /// grant, or the publication of the weights it had to wait for).
@@ -129,6 +134,7 @@ impl Ledger {
                         workers,
                         granted: 0,
                         owed: 0,
+                        written_off: 0,
                         min_version: 0,
                         ready_since: None,
                         slowest: Duration::ZERO,
@@ -155,7 +161,9 @@ impl Ledger {
     pub fn arrived(&mut self, actor: u32, instances: u64, now: Instant) {
         self.queued += instances;
         if let Some(a) = self.accounts.get_mut(&actor) {
-            a.owed = a.owed.saturating_sub(instances);
+            let late = instances.min(a.written_off);
+            a.written_off -= late;
+            a.owed = a.owed.saturating_sub(instances - late);
             if let Some(t) = a.ready_since {
                 a.slowest = a.slowest.max(now.saturating_duration_since(t));
             }
@@ -197,6 +205,7 @@ impl Ledger {
                     .is_some_and(|t| now.saturating_duration_since(t) > timeout)
             {
                 expired.push((id, a.owed));
+                a.written_off += a.owed;
                 a.owed = 0;
                 a.ready_since = None;
             }
@@ -305,6 +314,37 @@ mod tests {
         l.arrived(2, 4, t);
         l.grant(t);
         assert_eq!(granted(&l, 1) + granted(&l, 2), 20, "10 more in all, never more");
+    }
+
+    #[test]
+    fn a_late_delivery_of_written_off_credit_does_not_leave_the_actor_a_batch_ahead() {
+        // One actor, synchronous, a step of one batch; the learner pauses (a
+        // validation) and the actor's credit expires before its batch is seen.
+        let (mut l, t) = book(4, 4, 0);
+        l.join(1, 11, 1);
+        l.grant(t);
+        let late = t + MIN_TIMEOUT + Duration::from_millis(1);
+        assert_eq!(l.expire(late), vec![(1, 4)]);
+        l.grant(late);
+        assert_eq!((granted(&l, 1), l.owed()), (8, 4), "granted again in its place");
+        // The first batch arrives after all: it is the written-off credit's.
+        l.arrived(1, 4, late);
+        assert_eq!(l.owed(), 4, "the new grant is still owed");
+        assert!(
+            !l.grant(late),
+            "nothing more: the step's 4 are in and 4 more are coming"
+        );
+        // The loop trains the 4; the replacement batch (version 0) will be the one
+        // dropped stale, and from there the book is even: one batch per step.
+        l.took(4, 0);
+        l.begin_step(1);
+        l.arrived(1, 4, late);
+        l.took(4, 0); // dropped stale by the loop
+        assert_eq!(l.owed(), 0);
+        l.grant(late);
+        assert_eq!(granted(&l, 1), 12, "one batch for step 1");
+        l.arrived(1, 4, late);
+        assert!(!l.grant(late), "and no more until step 1 is trained");
     }
 
     #[test]
