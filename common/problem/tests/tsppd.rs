@@ -241,6 +241,9 @@ fn malformed_files_are_refused_naming_line_and_field() {
     );
     let twin = r#"{"nodes": ["+0", "-0", "+1", "-1"], "edges": [[0,0,1,2],[0,0,0,0],[1,0,0,"a"],[2,0,3,0]]}"#;
     assert!(parse(twin).unwrap_err().contains("field `edges[2][3]`"));
+    let broken = "{\"name\": \"j\",\n \"nodes\": [\"+0\", \"-0\",\n \"+1\" \"-1\"]}";
+    let got = parse(broken).unwrap_err();
+    assert!(got.starts_with("x.tsp:3: ") && got.contains("not valid JSON"), "{got}");
 }
 
 #[test]

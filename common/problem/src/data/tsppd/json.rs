@@ -11,11 +11,12 @@ use serde_json::Value;
 use std::collections::HashMap;
 use std::path::Path;
 
-/// True when `text` is one JSON object with a `"nodes"` key (a JSON Lines
-/// file of the interchange format has `"pickups"` instead, one per line).
+/// True when `text` is a JSON object naming `"nodes"` and no `"pickups"`
+/// (a JSON Lines file of the interchange format has `"pickups"`, one object
+/// per line). Judged on the text, not a parse, so that a twin with a syntax
+/// error is still read as one and its error says where.
 pub fn looks_like(text: &str) -> bool {
-    text.trim_start().starts_with('{')
-        && serde_json::from_str::<Value>(text).is_ok_and(|v| v.get("nodes").is_some() && v.get("pickups").is_none())
+    text.trim_start().starts_with('{') && text.contains("\"nodes\"") && !text.contains("\"pickups\"")
 }
 
 /// The 1-based line where `key` first appears as a JSON key, to point at.
