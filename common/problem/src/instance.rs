@@ -271,15 +271,10 @@ impl Instance {
         if b == 0 && a != 0 && self.route == Route::Open {
             return 0.0;
         }
-        let euclid = || {
-            let [ax, ay] = self.coords[a];
-            let [bx, by] = self.coords[b];
-            (ax as f64 - bx as f64).hypot(ay as f64 - by as f64)
-        };
+        let (p, q) = (self.coords[a], self.coords[b]);
         match &self.costs {
-            Costs::Euclidean => euclid(),
-            // TSPLIB's nint(x) = (int)(x + 0.5); lengths are never negative.
-            Costs::RoundedEuclidean => (euclid() + 0.5).floor(),
+            Costs::Euclidean => euclidean(p, q),
+            Costs::RoundedEuclidean => rounded_euclidean(p, q),
             Costs::Matrix(m) => m[a * self.coords.len() + b],
         }
     }
@@ -308,6 +303,16 @@ impl Instance {
             Role::Delivery => format!("deliveries[{}]", node - n - 1),
         }
     }
+}
+
+/// The float Euclidean distance of two points, in `f64`.
+pub(crate) fn euclidean([ax, ay]: [f32; 2], [bx, by]: [f32; 2]) -> f64 {
+    (ax as f64 - bx as f64).hypot(ay as f64 - by as f64)
+}
+
+/// TSPLIB's `EUC_2D` length: nint(x) = (int)(x + 0.5); lengths are never negative.
+pub(crate) fn rounded_euclidean(a: [f32; 2], b: [f32; 2]) -> f64 {
+    (euclidean(a, b) + 0.5).floor()
 }
 
 /// Role of `node` in an instance with `n` pairs.

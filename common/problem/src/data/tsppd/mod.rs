@@ -24,7 +24,7 @@ mod weights;
 pub use weights::WeightFormat;
 
 use super::error::DataError;
-use crate::instance::{Costs, Instance, Route};
+use crate::instance::{Costs, Instance, Route, rounded_euclidean};
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
@@ -141,15 +141,12 @@ impl Labelled {
                 if c[e] == c[s] {
                     (Costs::RoundedEuclidean, Route::Closed)
                 } else {
-                    let round = |a: [f32; 2], b: [f32; 2]| {
-                        ((a[0] as f64 - b[0] as f64).hypot(a[1] as f64 - b[1] as f64) + 0.5).floor()
-                    };
                     let m = 2 * n + 1;
                     let mut w = vec![0.0; m * m];
                     for a in 0..m {
                         for b in 0..m {
                             let to = if b == 0 { c[e] } else { xy[b] };
-                            w[a * m + b] = if a == b { 0.0 } else { round(xy[a], to) };
+                            w[a * m + b] = if a == b { 0.0 } else { rounded_euclidean(xy[a], to) };
                         }
                     }
                     (Costs::Matrix(Arc::new(w)), Route::Closed)
