@@ -67,9 +67,8 @@ pub const FUSED_BACKWARD_MAX_KEYS: usize = 16;
 /// two batched products and the merge (same values and gradients: tested):
 /// always without autodiff, and with it up to [`FUSED_BACKWARD_MAX_KEYS`].
 pub fn multi_head(q: Tensor<3>, k: Tensor<3>, v: Tensor<3>, n_heads: usize, allowed: Option<Tensor<4>>) -> Tensor<3> {
-    #[cfg(feature = "flex")]
-    if super::fused::available(&q.device())
-        && super::fused::attention::supported(n_heads, q.dims()[2] / n_heads)
+    if let Some(fused) = crate::kernels::fused(&q.device())
+        && fused.attention_supported(n_heads, q.dims()[2] / n_heads)
         && (k.dims()[1] <= FUSED_BACKWARD_MAX_KEYS || !(q.is_tracked() || k.is_tracked() || v.is_tracked()))
     {
         let [s, t] = [q.dims()[1], k.dims()[1]];
@@ -81,7 +80,7 @@ pub fn multi_head(q: Tensor<3>, k: Tensor<3>, v: Tensor<3>, n_heads: usize, allo
             },
         };
         if let Some(mask) = shared {
-            return super::fused::attention::attention(q, k, v, mask, n_heads);
+            return fused.attention(q, k, v, mask, n_heads);
         }
     }
     let (q, k, v) = (
@@ -108,15 +107,14 @@ pub fn merge_heads(x: Tensor<4>) -> Tensor<3> {
 pub fn scaled_dot_product(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, allowed: Option<Tensor<4>>) -> Tensor<4> {
     let dk = q.dims()[3] as f64;
     let scores = matmul(q, k.swap_dims(2, 3)).div_scalar(dk.sqrt());
-    let weights = match allowed {
-        #[cfg(feature = "flex")]
-        None if super::fused::available(&scores.device()) => {
+    let weights = match (allowed, crate::kernels::fused(&scores.device())) {
+        (None, Some(fused)) => {
             // All keys allowed: the fused kernel's backward beats burn's composed softmax.
             let all = Tensor::ones([1, 1, 1, scores.dims()[3]], &scores.device());
-            super::fused::masked_softmax(scores, all)
+            fused.masked_softmax(scores, all)
         }
-        None => softmax(scores, 3),
-        Some(allowed) => masked_softmax(scores, allowed, 3),
+        (None, None) => softmax(scores, 3),
+        (Some(allowed), _) => masked_softmax(scores, allowed, 3),
     };
     matmul(weights, v)
 }
@@ -129,18 +127,20 @@ pub fn scaled_dot_product(q: Tensor<4>, k: Tensor<4>, v: Tensor<4>, allowed: Opt
 /// and libm's underflow path (setting errno) made that exp several times
 /// slower; here masked entries enter `exp` as 0 and are zeroed afterwards.
 pub fn masked_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
-    #[cfg(feature = "flex")]
-    if dim == D - 1 && super::fused::available(&x.device()) {
-        return super::fused::masked_softmax(x, allowed);
+    if let Some(fused) = crate::kernels::fused(&x.device())
+        && dim == D - 1
+    {
+        return fused.masked_softmax(x, allowed);
     }
     composed::masked_softmax(x, allowed, dim)
 }
 
 /// Log-softmax over the allowed entries; masked entries get [`MASKED`](crate::numerics::MASKED).
 pub fn masked_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim: usize) -> Tensor<D> {
-    #[cfg(feature = "flex")]
-    if dim == D - 1 && super::fused::available(&x.device()) {
-        return super::fused::masked_log_softmax(x, allowed, 0.0);
+    if let Some(fused) = crate::kernels::fused(&x.device())
+        && dim == D - 1
+    {
+        return fused.masked_log_softmax(x, allowed, 0.0);
     }
     composed::masked_log_softmax(x, allowed, dim)
 }
@@ -148,9 +148,8 @@ pub fn masked_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, dim:
 /// [`masked_log_softmax`] of `clip * tanh(x)` over the last dimension: the
 /// pointer decoders' clipped logits.
 pub fn clipped_log_softmax<const D: usize>(x: Tensor<D>, allowed: Tensor<D>, clip: f64) -> Tensor<D> {
-    #[cfg(feature = "flex")]
-    if super::fused::available(&x.device()) {
-        return super::fused::masked_log_softmax(x, allowed, clip as f32);
+    if let Some(fused) = crate::kernels::fused(&x.device()) {
+        return fused.masked_log_softmax(x, allowed, clip as f32);
     }
     composed::masked_log_softmax(x.tanh().mul_scalar(clip), allowed, D - 1)
 }

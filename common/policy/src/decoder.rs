@@ -103,9 +103,8 @@ impl PointerDecoder {
         b_rows: Tensor<1, Int>,
         feasible: Tensor<3>,
     ) -> Tensor<3> {
-        #[cfg(feature = "flex")]
-        if super::fused::available(&feasible.device()) {
-            return super::fused::pointer::pointer_log_probs(
+        if let Some(fused) = crate::kernels::fused(&feasible.device()) {
+            return fused.pointer_log_probs(
                 cache.ta.clone(),
                 cache.tb.clone(),
                 cache.v.clone(),

@@ -11,14 +11,13 @@ use burn::tensor::Tensor;
 
 /// `x W + b` for `x` [.., d_in] and a `Linear` layer (W [d_in, d_out]) -> [.., d_out].
 pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
-    #[cfg(feature = "flex")]
-    if super::fused::available(&x.device()) {
+    if let Some(fused) = crate::kernels::fused(&x.device()) {
         let mut dims = x.dims();
         let d_in = dims[D - 1];
         let rows = dims[..D - 1].iter().product();
         let weight = layer.weight.val();
         let d_out = weight.dims()[1];
-        let mut y = super::fused::matmul(x.reshape([rows, d_in]), weight);
+        let mut y = fused.matmul(x.reshape([rows, d_in]), weight);
         if let Some(bias) = &layer.bias {
             y = y + bias.val().reshape([1, d_out]);
         }
@@ -32,9 +31,8 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
 /// dimensions, through the fused product on flex (which reads views, such
 /// as split heads and `swap_dims` transposes, without copying them).
 pub fn matmul<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> Tensor<D> {
-    #[cfg(feature = "flex")]
-    if super::fused::available(&a.device()) {
-        return super::fused::matmul(a, b);
+    if let Some(fused) = crate::kernels::fused(&a.device()) {
+        return fused.matmul(a, b);
     }
     a.matmul(b)
 }

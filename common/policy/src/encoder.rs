@@ -27,14 +27,13 @@ impl FeedForward {
 
     /// [B, S, d] -> [B, S, d]
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        #[cfg(feature = "flex")]
-        if let (true, Some(bias)) = (super::fused::available(&x.device()), &self.w1.bias) {
-            // The hidden layer's bias and ReLU as one operation (super::fused::bias_relu).
+        if let (Some(fused), Some(bias)) = (crate::kernels::fused(&x.device()), &self.w1.bias) {
+            // The hidden layer's bias and ReLU as one operation (crate::fused::bias_relu).
             let [b, s, d] = x.dims();
             let w = self.w1.weight.val();
             let d_ff = w.dims()[1];
-            let z = super::fused::matmul(x.reshape([b * s, d]), w);
-            let hidden = super::fused::bias_relu::bias_relu(z, bias.val());
+            let z = fused.matmul(x.reshape([b * s, d]), w);
+            let hidden = fused.bias_relu(z, bias.val());
             return linear(&self.w2, hidden.reshape([b, s, d_ff]));
         }
         linear(&self.w2, relu(linear(&self.w1, x)))
@@ -68,9 +67,10 @@ impl Normalization {
     /// On flex, instance normalisation is one fused operation
     /// ([`super::fused::norm`]; same values and gradients: tested).
     pub fn add_forward(&self, x: Tensor<3>, sublayer: Tensor<3>) -> Tensor<3> {
-        #[cfg(feature = "flex")]
-        if self.dim == 1 && super::fused::available(&x.device()) {
-            return super::fused::norm::add_instance_norm(x, sublayer, self.gamma.val(), self.beta.val());
+        if let Some(fused) = crate::kernels::fused(&x.device())
+            && self.dim == 1
+        {
+            return fused.add_instance_norm(x, sublayer, self.gamma.val(), self.beta.val());
         }
         self.forward(x + sublayer)
     }
@@ -283,34 +283,24 @@ impl ClusterAwareEncoderLayer {
     /// while the learner's train pdp10 gained (see
     /// `AttentionOps::joint_self_attention`).
     fn joint_self_attention(&self, h: &Tensor<3>, masks: &EncoderMasks) -> Option<Tensor<3>> {
-        #[cfg(feature = "flex")]
-        {
-            use super::attention::FUSED_BACKWARD_MAX_KEYS;
-            let [b, n, d] = h.dims();
-            let branches: Vec<&QkvProjection> = std::iter::once(&self.global).chain(&self.cluster).collect();
-            let weights: Vec<Tensor<2>> = branches.iter().flat_map(|p| p.weights()).collect();
-            let tracked = h.is_tracked() || weights.iter().any(|w| w.is_tracked());
-            let fits = self.heter.is_empty()
-                && super::fused::available(&h.device())
-                && d.is_multiple_of(self.n_heads)
-                && super::fused::attention::supported(self.n_heads, d / self.n_heads)
-                && tracked
-                && n <= FUSED_BACKWARD_MAX_KEYS;
-            if fits {
-                let nb = branches.len();
-                let qkv = super::fused::matmul(h.clone().reshape([b * n, d]), Tensor::cat(weights, 1));
-                let allowed = masks.joint.clone().narrow(0, 0, nb);
-                let out = super::fused::attention::joint_self_attention(
-                    qkv.reshape([b, n, 3 * d * nb]),
-                    allowed,
-                    self.n_heads,
-                );
-                return Some(out);
-            }
+        use super::attention::FUSED_BACKWARD_MAX_KEYS;
+        let fused = crate::kernels::fused(&h.device())?;
+        let [b, n, d] = h.dims();
+        let branches: Vec<&QkvProjection> = std::iter::once(&self.global).chain(&self.cluster).collect();
+        let weights: Vec<Tensor<2>> = branches.iter().flat_map(|p| p.weights()).collect();
+        let tracked = h.is_tracked() || weights.iter().any(|w| w.is_tracked());
+        let fits = self.heter.is_empty()
+            && d.is_multiple_of(self.n_heads)
+            && fused.attention_supported(self.n_heads, d / self.n_heads)
+            && tracked
+            && n <= FUSED_BACKWARD_MAX_KEYS;
+        if !fits {
+            return None;
         }
-        #[cfg(not(feature = "flex"))]
-        let _ = (h, masks);
-        None
+        let nb = branches.len();
+        let qkv = fused.matmul(h.clone().reshape([b * n, d]), Tensor::cat(weights, 1));
+        let allowed = masks.joint.clone().narrow(0, 0, nb);
+        Some(fused.joint_self_attention(qkv.reshape([b, n, 3 * d * nb]), allowed, self.n_heads))
     }
 }
 

@@ -189,6 +189,9 @@ pub mod norm;
 /// The feed-forward's `relu(z + b)`, forward and backward.
 pub mod bias_relu;
 
+/// Adam's update of a parameter and its moments in one sweep.
+pub mod adam;
+
 impl FusedOps for Flex {
     fn masked_softmax(x: FloatTensor<Self>, allowed: FloatTensor<Self>) -> FloatTensor<Self> {
         let ((dims, mut y), (adims, a)) = (owned(x), values(&allowed));

@@ -23,6 +23,7 @@ pub mod features;
 #[cfg(feature = "flex")]
 pub mod fused;
 pub mod inference;
+pub mod kernels;
 pub mod numerics;
 pub mod rollout;
 pub mod sampling;
@@ -68,8 +69,19 @@ impl Backend {
             #[cfg(feature = "wgpu")]
             Backend::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::default())),
             #[allow(unreachable_patterns)]
-            other => missing(&format!("{other:?}").to_lowercase()),
+            other => missing(&other.to_string()),
         }
+    }
+}
+
+/// The name `--backend` takes.
+impl std::fmt::Display for Backend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Backend::Flex => "flex",
+            Backend::Ndarray => "ndarray",
+            Backend::Wgpu => "wgpu",
+        })
     }
 }
 

@@ -13,14 +13,13 @@
 //! * `c2 = sqrt(1 - beta_2^t)`, `c = c2 / (1 - beta_1^t)`;
 //! * `p <- p - lr (c m) / (sqrt(v) + epsilon c2)`.
 
-use burn::optim::{Adam, AdamConfig, AdamState, LearningRate, Optimizer};
+use burn::optim::{Adam, AdamConfig, AdamState, AdaptiveMomentumState, LearningRate, Optimizer};
 use burn::tensor::{Device, Tensor};
+use policy::kernels::{self, Fused};
 
 /// Adam without weight decay or AMSGrad, as `AdamConfig::new()
 /// .with_epsilon(epsilon)` builds it, fused on flex.
 #[derive(Clone)]
-// Without flex only `reference` runs.
-#[cfg_attr(not(feature = "flex"), allow(dead_code))]
 pub struct FusedAdam {
     beta_1: f32,
     beta_2: f32,
@@ -51,9 +50,10 @@ impl Optimizer for FusedAdam {
         grad: Tensor<D>,
         state: Option<Self::State<D>>,
     ) -> (Tensor<D>, Option<Self::State<D>>) {
-        #[cfg(feature = "flex")]
-        if policy::fused::available(&tensor.device()) && !tensor.is_tracked() {
-            return flex::step(self, lr, tensor, grad, state);
+        if let Some(kernels) = kernels::fused(&tensor.device())
+            && !tensor.is_tracked()
+        {
+            return fused_step(self, kernels, lr, tensor, grad, state);
         }
         self.reference.step(lr, tensor, grad, state)
     }
@@ -64,101 +64,34 @@ impl Optimizer for FusedAdam {
     }
 }
 
-/// The fused update on flex.
-#[cfg(feature = "flex")]
-mod flex {
-    use super::FusedAdam;
-    use burn::backend::tensor::FloatTensor;
-    use burn::backend::{Backend, Dispatch, Flex, backend_extension};
-    use burn::optim::{AdamState, AdaptiveMomentumState, LearningRate};
-    use burn::tensor::Tensor;
-
-    /// [`FusedAdam`]'s step on an untracked flex parameter.
-    pub(super) fn step<const D: usize>(
-        adam: &FusedAdam,
-        lr: LearningRate,
-        tensor: Tensor<D>,
-        grad: Tensor<D>,
-        state: Option<AdamState<D>>,
-    ) -> (Tensor<D>, Option<AdamState<D>>) {
-        let (time, m, v) = match state {
-            Some(s) => (s.momentum.time + 1, s.momentum.moment_1, s.momentum.moment_2),
-            // burn's first step sets m = (1 - beta_1) g: the update of m = 0, exactly.
-            None => (1, tensor.zeros_like(), tensor.zeros_like()),
-        };
-        let t = time as i32;
-        let c2 = (1.0 - adam.beta_2.powi(t)).sqrt();
-        let c = c2 / (1.0 - adam.beta_1.powi(t));
-        let (p, m, v) = <Dispatch as AdamOps>::adam_update(
-            tensor.into_dispatch(),
-            grad.into_dispatch(),
-            m.into_dispatch(),
-            v.into_dispatch(),
-            [adam.beta_1, adam.beta_2],
-            lr as f32,
-            c,
-            adam.epsilon * c2,
-        );
-        let (m, v) = (Tensor::from_dispatch(m), Tensor::from_dispatch(v));
-        let state = AdamState::new(AdaptiveMomentumState::new(time, m, v));
-        (Tensor::from_dispatch(p), Some(state))
-    }
-
-    #[backend_extension(Flex)]
-    pub trait AdamOps: Backend {
-        /// One Adam update of `param` with gradient `grad` and moments `m`, `v`
-        /// (all of one shape): the new parameter and moments. `lr`, and the
-        /// step's factors `c` and `epsilon c2` (see the module's maths).
-        #[allow(clippy::too_many_arguments)]
-        fn adam_update(
-            param: FloatTensor<Self>,
-            grad: FloatTensor<Self>,
-            m: FloatTensor<Self>,
-            v: FloatTensor<Self>,
-            betas: [f32; 2],
-            lr: f32,
-            c: f32,
-            eps_c2: f32,
-        ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
-    }
-
-    impl AdamOps for Flex {
-        fn adam_update(
-            param: FloatTensor<Self>,
-            grad: FloatTensor<Self>,
-            m: FloatTensor<Self>,
-            v: FloatTensor<Self>,
-            [b1, b2]: [f32; 2],
-            lr: f32,
-            c: f32,
-            eps_c2: f32,
-        ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-            use rayon::prelude::*;
-            let (mut p, mut m, mut v) = (param.to_contiguous(), m.to_contiguous(), v.to_contiguous());
-            let g = grad.to_contiguous();
-            let g = g.storage::<f32>();
-            let (ps, ms, vs) = (p.storage_mut::<f32>(), m.storage_mut::<f32>(), v.storage_mut::<f32>());
-            assert!(
-                ps.len() == g.len() && ms.len() == g.len() && vs.len() == g.len(),
-                "adam_update: parameter, gradient and moments of one size"
-            );
-            // Blocks of 16 384: a 128 x 512 weight is four, enough to share between two threads.
-            const BLOCK: usize = 16 * 1024;
-            ps.par_chunks_mut(BLOCK)
-                .zip(ms.par_chunks_mut(BLOCK))
-                .zip(vs.par_chunks_mut(BLOCK))
-                .zip(g.par_chunks(BLOCK))
-                .for_each(|(((p, m), v), g)| {
-                    // The order of burn's Adam: each product rounded, no fused multiply-adds.
-                    for (((p, m), v), &g) in p.iter_mut().zip(m).zip(v).zip(g) {
-                        *m = *m * b1 + g * (1.0 - b1);
-                        *v = *v * b2 + g * g * (1.0 - b2);
-                        *p -= (*m * c) / (v.sqrt() + eps_c2) * lr;
-                    }
-                });
-            (p, m, v)
-        }
-    }
+/// [`FusedAdam`]'s step on an untracked parameter, through the fused kernel.
+fn fused_step<const D: usize>(
+    adam: &FusedAdam,
+    kernels: Fused,
+    lr: LearningRate,
+    tensor: Tensor<D>,
+    grad: Tensor<D>,
+    state: Option<AdamState<D>>,
+) -> (Tensor<D>, Option<AdamState<D>>) {
+    let (time, m, v) = match state {
+        Some(s) => (s.momentum.time + 1, s.momentum.moment_1, s.momentum.moment_2),
+        // burn's first step sets m = (1 - beta_1) g: the update of m = 0, exactly.
+        None => (1, tensor.zeros_like(), tensor.zeros_like()),
+    };
+    let t = time as i32;
+    let c2 = (1.0 - adam.beta_2.powi(t)).sqrt();
+    let c = c2 / (1.0 - adam.beta_1.powi(t));
+    let (p, m, v) = kernels.adam_update(
+        tensor,
+        grad,
+        m,
+        v,
+        [adam.beta_1, adam.beta_2],
+        lr as f32,
+        c,
+        adam.epsilon * c2,
+    );
+    (p, Some(AdamState::new(AdaptiveMomentumState::new(time, m, v))))
 }
 
 #[cfg(all(test, feature = "flex"))]
