@@ -50,6 +50,11 @@ pub struct ActorOptions {
     /// Exit when the parent process does (used by `learner --actors N`).
     #[arg(long, hide = true)]
     pub exit_with_parent: bool,
+    /// The burn backend of the rollouts: flex (the CPU), or ndarray / wgpu
+    /// in builds with those cargo features (`--features wgpu`). Independent
+    /// of the learner's.
+    #[arg(long, value_name = "NAME", default_value_t = Backend::Flex)]
+    pub backend: Backend,
     /// Seconds between status lines (0: none).
     #[arg(long, default_value_t = 10.0, value_name = "SECONDS")]
     pub status_every: f64,
@@ -76,7 +81,8 @@ pub fn run(opts: &ActorOptions, stop: Arc<AtomicBool>) -> Result<ActorReport> {
     if let Some(url) = &opts.learner {
         check_url(url)?;
     }
-    let (link, outgoing) = Link::new(Backend::Flex, opts.workers);
+    opts.backend.device().map_err(anyhow::Error::msg)?;
+    let (link, outgoing) = Link::new(opts.backend, opts.workers);
     let transport: std::thread::JoinHandle<Result<()>> = match &opts.learner {
         None => {
             let t = ipc::connect_actor(link.clone(), outgoing, opts.run.clone(), opts.id, stop.clone())?;

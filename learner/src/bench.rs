@@ -72,11 +72,16 @@ pub struct BenchOptions {
     /// training config's `optim.chunk_elements`); it bounds the learner's memory.
     #[arg(long, default_value_t = OptimConfig::default().chunk_elements)]
     pub chunk_elements: usize,
+    /// The burn backend: flex (the CPU), or ndarray / wgpu in builds with
+    /// those cargo features (`--features wgpu`).
+    #[arg(long, value_name = "NAME", default_value_t = Backend::Flex)]
+    pub backend: Backend,
 }
 
 #[derive(Debug, serde::Serialize)]
 pub struct BenchResult {
     pub what: &'static str,
+    pub backend: Backend,
     pub problem: String,
     pub batch: usize,
     pub layers: usize,
@@ -102,7 +107,7 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
     if o.batch == 0 {
         bail!("--batch must be at least 1");
     }
-    let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
+    let device = o.backend.device().map_err(anyhow::Error::msg).context("--backend")?;
     let mut cfg = match &o.model {
         Some(json) => crate::config::model_flag(json)?,
         None => PolicyConfig::default(),
@@ -176,6 +181,7 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
             What::Greedy => "greedy",
             What::Sample => "sample",
         },
+        backend: o.backend,
         problem: format!("pdp{m}"),
         batch: o.batch,
         layers: cfg.n_layers,

@@ -2,7 +2,7 @@
 //! whose every field a flag of the same name overrides.
 
 use anyhow::{Context, Result, bail};
-use policy::PolicyConfig;
+use policy::{Backend, PolicyConfig};
 use problem::ProblemClass;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -54,6 +54,12 @@ pub struct ServeConfig {
     pub actor_nice: i32,
     /// The actor executable (default: `actor` beside this executable).
     pub actor_bin: Option<PathBuf>,
+    /// The burn backend the learner trains on (flex; ndarray or wgpu in
+    /// builds with those features).
+    pub backend: Backend,
+    /// The burn backend of the local actors' rollouts (independent of the
+    /// learner's: a GPU learner may keep its actors on the CPU).
+    pub actor_backend: Backend,
     pub checkpoint_every: u64,
     /// Validation set (JSON Lines), decoded greedily (multi-start).
     pub validate: Option<PathBuf>,
@@ -132,6 +138,8 @@ impl Default for ServeConfig {
             actor_threads: 0,
             actor_nice: 19,
             actor_bin: None,
+            backend: Backend::Flex,
+            actor_backend: Backend::Flex,
             checkpoint_every: 50,
             validate: None,
             eval_every: 0,
@@ -219,6 +227,15 @@ pub struct ServeArgs {
     /// The actor executable for --actors.
     #[arg(long, value_name = "FILE")]
     pub actor_bin: Option<PathBuf>,
+    /// The burn backend the learner trains on: flex (the CPU), or ndarray /
+    /// wgpu (a GPU through Vulkan, Metal or DX12) in builds with those
+    /// cargo features (`--features wgpu`).
+    #[arg(long, value_name = "NAME")]
+    pub backend: Option<Backend>,
+    /// The burn backend of the local actors (--actors); the actor
+    /// executable must be built with it.
+    #[arg(long, value_name = "NAME")]
+    pub actor_backend: Option<Backend>,
     /// Continue from LOG_DIR/checkpoint (weights, optimiser, step, seed).
     #[arg(long)]
     pub resume: bool,
@@ -294,6 +311,7 @@ impl ServeArgs {
               actor_batch => actor_batch, max_staleness => max_staleness, run => run,
               actors => actors, workers_per_actor => workers_per_actor, seed => seed,
               actor_threads => actor_threads, actor_nice => actor_nice,
+              backend => backend, actor_backend => actor_backend,
               checkpoint_every => checkpoint_every, eval_every => eval_every,
               max_actors => max_actors, max_message_mib => max_message_mib);
         if self.max_steps.is_some() {
@@ -382,6 +400,8 @@ impl ServeConfig {
                 bail!("{name} must be at least 1");
             }
         }
+        // The learner's backend must be in this build; the actors' is the actor executable's to check.
+        self.backend.device().map_err(anyhow::Error::msg).context("backend")?;
         if !(0..=19).contains(&self.actor_nice) {
             bail!(
                 "actor_nice ({}) must be 0 to 19: actors run at the learner's priority or below",

@@ -48,6 +48,10 @@ pub struct LocalTrain {
     /// Validation set evaluated (multi-start greedy) at the end.
     #[arg(long, value_name = "FILE")]
     pub validate: Option<PathBuf>,
+    /// The burn backend: flex (the CPU), or ndarray / wgpu in builds with
+    /// those cargo features (`--features wgpu`).
+    #[arg(long, value_name = "NAME", default_value_t = Backend::Flex)]
+    pub backend: Backend,
 }
 
 pub fn run(t: &LocalTrain) -> Result<()> {
@@ -62,7 +66,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
     if !t.resume {
         check(&optim)?;
     }
-    let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
+    let device = t.backend.device().map_err(anyhow::Error::msg).context("--backend")?;
     let mut learner = if t.resume {
         let mut l = Learner::load(&t.out, &device).with_context(|| "--resume")?;
         eprintln!("resumed {} at step {}", t.out.display(), l.step);
@@ -140,7 +144,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
             augment: false,
             seed: 0,
             chunk: None,
-            backend: Backend::Flex,
+            backend: t.backend,
             coords: Default::default(),
         };
         let recs = crate::eval::solve_with_model(&insts, &m, &ProgressBar::hidden())?;

@@ -37,6 +37,10 @@ pub struct ReplayOptions {
     /// --retrain: the largest loss difference accepted.
     #[arg(long, default_value_t = 1e-5)]
     pub tolerance: f64,
+    /// --retrain: the burn backend to retrain on (default: the run's own);
+    /// another backend than the run's shows how far the two agree.
+    #[arg(long, value_name = "NAME")]
+    pub backend: Option<Backend>,
 }
 
 /// The run's configuration, from its `config` event.
@@ -334,8 +338,9 @@ pub fn write_plots(dir: &Path, r: &Recovered) -> Result<Vec<PathBuf>> {
     Ok(written)
 }
 
-/// Retrains from the logged episodes; returns the largest loss difference.
-pub fn retrain(r: &Recovered, tolerance: f64) -> Result<f64> {
+/// Retrains from the logged episodes on `backend` (default: the run's);
+/// returns the largest loss difference.
+pub fn retrain(r: &Recovered, tolerance: f64, backend: Option<Backend>) -> Result<f64> {
     let cfg = config_of(r)?;
     if r.metrics.first().is_none_or(|m| m.step != 1) {
         bail!("--retrain needs a log that starts at step 1 (this one continues a resumed run)");
@@ -346,7 +351,11 @@ pub fn retrain(r: &Recovered, tolerance: f64) -> Result<f64> {
             cfg.episode_sampling
         );
     }
-    let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
+    let device = backend
+        .unwrap_or(cfg.backend)
+        .device()
+        .map_err(anyhow::Error::msg)
+        .context("--backend")?;
     let mut learner = Learner::new(&cfg.model, cfg.optim.clone(), cfg.seed, &device);
     let mut worst = 0.0f64;
     for m in &r.metrics {
@@ -400,7 +409,7 @@ pub fn run(o: &ReplayOptions) -> Result<()> {
         println!("wrote {}/metrics.csv and evals.csv", dir.display());
     }
     if o.retrain {
-        let worst = retrain(&r, o.tolerance)?;
+        let worst = retrain(&r, o.tolerance, o.backend)?;
         println!(
             "retrained {} steps from the logged episodes: losses match the log (largest difference {worst:.2e})",
             r.metrics.len()

@@ -64,6 +64,7 @@ impl Supervisor {
             log_dir.to_path_buf(),
             cfg.actor_nice,
         );
+        let backend = cfg.actor_backend.to_string();
         let threads = actor_threads(cfg);
         let spawn = move |k: usize| -> std::io::Result<Child> {
             let log = std::fs::OpenOptions::new()
@@ -73,6 +74,7 @@ impl Supervisor {
             let mut command = Command::new(&bin);
             command
                 .args(["--run", &run, "--id", &k.to_string(), "--workers", &workers.to_string()])
+                .args(["--backend", &backend])
                 .arg("--exit-with-parent")
                 .env("RAYON_NUM_THREADS", threads.to_string())
                 .stdin(Stdio::null())

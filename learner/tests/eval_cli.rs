@@ -506,3 +506,56 @@ fn bench_prints_its_json_line_for_the_network_asked_for() {
         text(&bad)
     );
 }
+
+/// A build without a backend's feature refuses `--backend` naming it in every
+/// command that takes it, with the feature to build with, before it does any
+/// work (ndarray: the one the README's test build leaves out).
+#[cfg(not(feature = "ndarray"))]
+#[test]
+fn a_backend_this_build_lacks_is_refused_with_the_feature_to_build() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = data_dir().join("pdp10-cluster-v.jsonl");
+    let out = dir.path().join("ckpt");
+    let commands: [&[&str]; 4] = [
+        &["--backend", "ndarray", "--print-config"],
+        &[
+            "train",
+            "--problem",
+            "pdp10-cluster",
+            "--steps",
+            "1",
+            "--out",
+            p(&out),
+            "--backend",
+            "ndarray",
+        ],
+        &["bench", "--backend", "ndarray", "--seconds", "0", "--min-runs", "1"],
+        &[
+            "eval",
+            "--data",
+            p(&data),
+            "--solver",
+            "model",
+            "--checkpoint",
+            "../checkpoints/pdp10-cluster",
+            "--backend",
+            "ndarray",
+        ],
+    ];
+    for args in commands {
+        let o = learner(args);
+        assert!(!o.status.success(), "learner {args:?} ran");
+        let t = text(&o);
+        assert!(
+            t.contains("this build has no `ndarray` backend: rebuild with `--features ndarray`"),
+            "learner {args:?}: {t}"
+        );
+    }
+    assert!(!out.exists(), "train wrote a checkpoint before refusing");
+    let o = std::process::Command::new(support::procs::actor_bin())
+        .args(["--backend", "ndarray"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(text(&o).contains("this build has no `ndarray` backend"), "{}", text(&o));
+}

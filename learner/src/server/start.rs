@@ -8,7 +8,6 @@ use super::{Clock, FIRST_ASSIGNED_ID, Server};
 use crate::config::ServeConfig;
 use crate::supervisor::Supervisor;
 use anyhow::{Context, Result, bail};
-use policy::Backend;
 use policy::rollout::{Decode, rollouts_per_instance};
 use proto::v1;
 use runlog::RunLog;
@@ -103,7 +102,7 @@ impl<'a> Server<'a> {
 /// optimiser setting is the configuration's, also on resume (a run
 /// continued with a changed train.toml); the checkpoint keeps Adam's state.
 fn open_learner(cfg: &ServeConfig, ckpt: &Path, resume: bool) -> Result<Learner> {
-    let device = Backend::Flex.device().map_err(anyhow::Error::msg)?;
+    let device = cfg.backend.device().map_err(anyhow::Error::msg).context("backend")?;
     let mut learner = if resume {
         let l = Learner::load(ckpt, &device).context("--resume")?;
         eprintln!("learner: resumed {} at step {}", ckpt.display(), l.step);
