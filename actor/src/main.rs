@@ -34,6 +34,7 @@ struct Cli {
 
 fn main() -> Result<()> {
     policy::allocator::keep_freed_memory();
+    policy::default_device_on_cpu();
     let cli = Cli::parse();
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

@@ -184,6 +184,7 @@ enum Command {
 
 fn main() -> Result<()> {
     policy::allocator::keep_freed_memory();
+    policy::default_device_on_cpu();
     // The server flags' --help defaults come from the configuration's.
     let matches = learner::help::with_defaults(Cli::command()).get_matches();
     let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());

@@ -213,8 +213,25 @@ fn a_learner_on_wgpu_trains_with_an_actor_on_flex() {
     let cfg = std::fs::read_to_string(dir.path().join("run.toml")).unwrap();
     assert!(cfg.contains("backend = \"wgpu\""), "{cfg}");
     assert!(cfg.contains("actor_backend = \"flex\""), "{cfg}");
-    let actor_log = std::fs::read_to_string(dir.path().join("actor-0.log")).unwrap();
-    assert!(!actor_log.contains("no `wgpu` backend"), "{actor_log}");
+    // Resumed, the optimiser's state is read back and moved onto the GPU.
+    let mut l = procs::learner(
+        dir.path(),
+        &run,
+        &[
+            "--backend",
+            "wgpu",
+            "--actors",
+            "1",
+            "--actor-bin",
+            p(&procs::actor_bin()),
+            "--resume",
+            "--max-steps",
+            "4",
+        ],
+    );
+    let (ok, out) = l.finish(Duration::from_secs(300));
+    assert!(ok, "{out}");
+    assert_eq!(procs::u(&procs::summary(dir.path()), "steps"), 4);
 }
 
 #[test]
@@ -240,4 +257,41 @@ fn learner_bench_prints_its_line_on_wgpu() {
     assert_eq!(line["backend"], "wgpu", "{line}");
     assert_eq!(line["what"], "train", "{line}");
     assert!(line["instances_per_s"].as_f64().unwrap() > 0.0, "{line}");
+}
+
+/// Hides every Vulkan driver and EGL vendor from wgpu: a host without a GPU.
+fn without_adapter(c: &mut std::process::Command) -> &mut std::process::Command {
+    c.env("VK_DRIVER_FILES", "/nonexistent.json")
+        .env("VK_ICD_FILENAMES", "/nonexistent.json")
+        .env("__EGL_VENDOR_LIBRARY_FILENAMES", "/nonexistent.json")
+}
+
+#[test]
+fn on_a_host_without_a_gpu_wgpu_is_refused_clearly_and_flex_resumes() {
+    let run = |args: &[&str]| {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_learner"));
+        without_adapter(&mut c).args(args).output().unwrap()
+    };
+    let o = run(&["bench", "--backend", "wgpu", "--seconds", "0", "--min-runs", "1"]);
+    assert!(!o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("wgpu finds no adapter"), "{}", text(&o));
+    assert!(!text(&o).contains("panicked"), "{}", text(&o));
+    // burn loads the optimiser's state onto its default device, which in a
+    // wgpu build is the GPU unless the binaries pin it to the CPU.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ckpt");
+    let train = [
+        "train",
+        "--problem",
+        "pdp10-cluster",
+        "--batch-size",
+        "4",
+        "--model",
+        procs::MODEL,
+    ];
+    let o = run(&[&train[..], &["--steps", "2", "--out", p(&out)]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    let o = run(&[&train[..], &["--steps", "1", "--out", p(&out), "--resume"]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("resumed"), "{}", text(&o));
 }

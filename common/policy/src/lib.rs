@@ -67,10 +67,50 @@ impl Backend {
             #[allow(deprecated)]
             Backend::Ndarray => Ok(Device::ndarray()),
             #[cfg(feature = "wgpu")]
-            Backend::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::default())),
+            Backend::Wgpu => wgpu_device(),
             #[allow(unreachable_patterns)]
             other => missing(&other.to_string()),
         }
+    }
+}
+
+/// The wgpu device, once it is known to work: burn's wgpu device panics on
+/// first use where no adapter is found, deep in a worker thread; this turns
+/// that into an error at start-up that says what to install.
+#[cfg(feature = "wgpu")]
+fn wgpu_device() -> Result<Device, String> {
+    static WORKS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let device = Device::wgpu(burn::tensor::DeviceKind::default());
+    let works = *WORKS.get_or_init(|| {
+        let probe = device.clone();
+        // Quietly: the panic is the answer, not news.
+        let hook = std::panic::take_hook();
+        std::panic::set_hook(Box::new(|_| {}));
+        let ok = std::panic::catch_unwind(move || Tensor::<1>::zeros([1], &probe).into_data()).is_ok();
+        std::panic::set_hook(hook);
+        ok
+    });
+    if works {
+        Ok(device)
+    } else {
+        Err(
+            "wgpu finds no adapter (Vulkan, Metal or DX12): install the GPU's driver, or Mesa's lavapipe \
+             (Debian: mesa-vulkan-drivers libvulkan1) to run wgpu on the CPU"
+                .into(),
+        )
+    }
+}
+
+/// Makes burn's default device the CPU (flex) unless `BURN_DEVICE` names
+/// another. Why: burn puts some tensors on its default device whatever the
+/// run's backend (a loaded optimiser state, `ModuleOptimizer::load_record`,
+/// moved to the parameters' device at the next step), and in a build with
+/// wgpu that default is the GPU: a flex learner resuming on a host without
+/// one panicked. The binaries call it first thing in `main`.
+pub fn default_device_on_cpu() {
+    if std::env::var_os("BURN_DEVICE").is_none() {
+        // SAFETY: called at the start of `main`, before any other thread exists.
+        unsafe { std::env::set_var("BURN_DEVICE", "flex") };
     }
 }
 
