@@ -191,22 +191,15 @@ fn a_learner_on_wgpu_trains_with_an_actor_on_flex() {
     }
     let dir = tempfile::tempdir().unwrap();
     let run = format!("wgpu-{}", std::process::id());
-    let mut l = procs::learner(
-        dir.path(),
-        &run,
-        &[
-            "--backend",
-            "wgpu",
-            "--actors",
-            "1",
-            "--actor-bin",
-            p(&procs::actor_bin()),
-            "--max-steps",
-            "3",
-        ],
-    );
-    let (ok, out) = l.finish(Duration::from_secs(300));
-    assert!(ok, "{out}");
+    let actor = procs::actor_bin();
+    // The learner on wgpu with one local actor (on flex), and `extra`, to the end of its run.
+    let train = |extra: &[&str]| {
+        let base = ["--backend", "wgpu", "--actors", "1", "--actor-bin", p(&actor)];
+        let mut l = procs::learner(dir.path(), &run, &[&base[..], extra].concat());
+        let (ok, out) = l.finish(Duration::from_secs(300));
+        assert!(ok, "{out}");
+    };
+    train(&["--max-steps", "3"]);
     let s = procs::summary(dir.path());
     assert_eq!(procs::u(&s, "steps"), 3, "{s}");
     assert_eq!(procs::u(&s, "trained"), 3 * 32 * 5, "{s}");
@@ -214,23 +207,7 @@ fn a_learner_on_wgpu_trains_with_an_actor_on_flex() {
     assert!(cfg.contains("backend = \"wgpu\""), "{cfg}");
     assert!(cfg.contains("actor_backend = \"flex\""), "{cfg}");
     // Resumed, the optimiser's state is read back and moved onto the GPU.
-    let mut l = procs::learner(
-        dir.path(),
-        &run,
-        &[
-            "--backend",
-            "wgpu",
-            "--actors",
-            "1",
-            "--actor-bin",
-            p(&procs::actor_bin()),
-            "--resume",
-            "--max-steps",
-            "4",
-        ],
-    );
-    let (ok, out) = l.finish(Duration::from_secs(300));
-    assert!(ok, "{out}");
+    train(&["--resume", "--max-steps", "4"]);
     assert_eq!(procs::u(&procs::summary(dir.path()), "steps"), 4);
 }
 
