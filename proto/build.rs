@@ -10,8 +10,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
     tonic_prost_build::configure()
         .file_descriptor_set_path(out.join("caadrl_descriptor.bin"))
-        .compile_protos(&["caadrl/v1/caadrl.proto", "foxglove/scene.proto"], &["."])?;
+        .compile_protos(&["caadrl/v1/caadrl.proto"], &["."])?;
     println!("cargo:rerun-if-changed=caadrl/v1/caadrl.proto");
-    println!("cargo:rerun-if-changed=foxglove/scene.proto");
     Ok(())
 }

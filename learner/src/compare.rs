@@ -101,7 +101,7 @@ pub fn run(o: &CompareOptions) -> Result<String> {
     Ok(table)
 }
 
-const COLORS: [&str; 5] = [plot::BLUE, plot::ORANGE, plot::GREEN, plot::RED, plot::GREY];
+const COLORS: [plotters::style::RGBColor; 5] = [plot::BLUE, plot::ORANGE, plot::GREEN, plot::RED, plot::GREY];
 
 fn read_run(spec: &str, window: usize) -> Result<Run> {
     let (label, logs) = spec

@@ -90,6 +90,11 @@ pub struct ServeConfig {
     pub max_actors: usize,
     /// The largest gRPC message either way, in MiB (weights of the default model: 7.6 MB).
     pub max_message_mib: usize,
+    /// Serve the run live to Foxglove (its WebSocket protocol) on this port
+    /// (0: any free port); off when absent.
+    pub live: Option<u16>,
+    /// Address the live view binds (loopback unless set: it has no TLS).
+    pub live_bind: String,
     /// What changed when, for a policy trained over several invocations
     /// (`[[history]]` in checkpoints/CLASS/train.toml): a record, not a
     /// setting. The learner acts on none of it and keeps it in LOG_DIR/run.toml.
@@ -148,6 +153,8 @@ impl Default for ServeConfig {
             init_from: None,
             episode_sampling: 1.0,
             auth_token_file: None,
+            live: None,
+            live_bind: "127.0.0.1".into(),
             tls_cert: None,
             tls_key: None,
             tls_client_ca: None,
@@ -293,6 +300,15 @@ pub struct ServeArgs {
     /// The largest gRPC message either way, in MiB.
     #[arg(long, value_name = "MIB")]
     pub max_message_mib: Option<usize>,
+    /// Serve the run live to Foxglove on this port (0: any free one): open
+    /// Foxglove, "Open connection", Foxglove WebSocket, ws://HOST:PORT
+    /// (add /?token=TOKEN when gRPC has an auth token). See docs/live.md.
+    #[arg(long, value_name = "PORT")]
+    pub live: Option<u16>,
+    /// Address the live view binds: this host only unless set (it has no
+    /// TLS; from elsewhere, prefer an SSH tunnel).
+    #[arg(long, value_name = "ADDR")]
+    pub live_bind: Option<String>,
     #[command(flatten)]
     pub optim: crate::optim_args::OptimArgs,
 }
@@ -313,7 +329,10 @@ impl ServeArgs {
               actor_threads => actor_threads, actor_nice => actor_nice,
               backend => backend, actor_backend => actor_backend,
               checkpoint_every => checkpoint_every, eval_every => eval_every,
-              max_actors => max_actors, max_message_mib => max_message_mib);
+              max_actors => max_actors, max_message_mib => max_message_mib, live_bind => live_bind);
+        if self.live.is_some() {
+            c.live = self.live;
+        }
         if self.max_steps.is_some() {
             c.max_steps = self.max_steps;
         }
@@ -462,6 +481,15 @@ impl ServeConfig {
         }
         if self.tls_client_ca.is_some() && self.tls_cert.is_none() {
             bail!("tls_client_ca (mutual TLS) needs tls_cert and tls_key");
+        }
+        if let Some(live) = self.live
+            && live != 0
+            && live == self.port
+        {
+            bail!("live: port {live} is the gRPC port; give the live view another (or 0 for any free one)");
+        }
+        if self.live_bind.trim().is_empty() {
+            bail!("live_bind must name an address, e.g. 127.0.0.1");
         }
         Ok(())
     }

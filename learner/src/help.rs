@@ -36,6 +36,7 @@ pub fn default_values() -> std::collections::BTreeMap<String, String> {
         ("max_epochs", "none"),
         ("log_dir", "runs/RUN"),
         ("actor_bin", "`actor` beside this executable"),
+        ("live", "none"),
     ] {
         out.entry(id.into()).or_insert_with(|| what.into());
     }

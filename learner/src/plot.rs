@@ -1,72 +1,65 @@
-//! SVG figures without a plotting dependency: training curves (line charts)
-//! and routes (depot, pickups, deliveries, pair links and the directed tour).
-//! SVG opens in any browser and is diffable text; `learner replay --plot`
-//! and `learner eval --plot` write them.
+//! SVG figures drawn with `plotters` (its SVG backend only): training curves
+//! (line charts) and routes (depot, pickups, deliveries, pair links and the
+//! directed tour). SVG opens in any browser and is diffable text;
+//! `learner replay --plot`, `compare --plot` and `eval --plot` write them.
 
-use std::fmt::Write as _;
+use plotters::coord::Shift;
+use plotters::prelude::*;
 
-const WIDTH: f64 = 720.0;
-const HEIGHT: f64 = 440.0;
-/// Plot area margins: left, right, top, bottom.
-const MARGIN: (f64, f64, f64, f64) = (70.0, 20.0, 40.0, 50.0);
+const SIZE: (u32, u32) = (720, 440);
 /// A curve keeps at most this many points (evenly strided), so long runs stay small files.
 const MAX_POINTS: usize = 2000;
+const FONT: &str = "sans-serif";
 
-pub const BLUE: &str = "#1f63d9";
-pub const ORANGE: &str = "#ec7d21";
-pub const GREEN: &str = "#1a994d";
-pub const GREY: &str = "#808080";
-pub const RED: &str = "#c62828";
+pub const BLUE: RGBColor = RGBColor(0x1f, 0x63, 0xd9);
+pub const ORANGE: RGBColor = RGBColor(0xec, 0x7d, 0x21);
+pub const GREEN: RGBColor = RGBColor(0x1a, 0x99, 0x4d);
+pub const GREY: RGBColor = RGBColor(0x80, 0x80, 0x80);
+pub const RED: RGBColor = RGBColor(0xc6, 0x28, 0x28);
 
 /// One curve of a line chart.
 pub struct Series<'a> {
     pub name: &'a str,
-    pub color: &'a str,
+    pub color: RGBColor,
     pub points: Vec<(f64, f64)>,
     /// Draw a dot at every point (for sparse series such as validations).
     pub dots: bool,
 }
 
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
-}
+type Drawn = Result<(), Box<dyn std::error::Error>>;
 
-/// About five round tick values covering [lo, hi].
-fn ticks(lo: f64, hi: f64) -> Vec<f64> {
-    let raw = (hi - lo) / 5.0;
-    let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0]
-        .iter()
-        .map(|m| m * mag)
-        .find(|s| *s >= raw)
-        .unwrap_or(10.0 * mag);
-    let first = (lo / step).ceil() as i64;
-    let last = (hi / step).floor() as i64;
-    (first..=last).map(|k| k as f64 * step).collect()
-}
-
-fn label(v: f64) -> String {
-    let a = v.abs();
-    if a != 0.0 && !(1e-3..1e6).contains(&a) {
-        format!("{v:.1e}")
-    } else {
-        let s = format!("{v:.4}");
-        s.trim_end_matches('0').trim_end_matches('.').to_string()
+/// Draws on an SVG canvas kept in a string. Drawing into memory fails only
+/// on a bug; the figure then says so instead of the program stopping.
+fn svg(draw: impl FnOnce(&DrawingArea<SVGBackend, Shift>) -> Drawn) -> String {
+    let mut out = String::new();
+    let result = {
+        let root = SVGBackend::with_string(&mut out, SIZE).into_drawing_area();
+        root.fill(&WHITE)
+            .map_err(Into::into)
+            .and_then(|()| draw(&root))
+            .and_then(|()| root.present().map_err(Into::into))
+    };
+    match result {
+        Ok(()) => out,
+        Err(e) => format!(
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{}" height="{}"><text x="10" y="20">plotting failed: {}</text></svg>"#,
+            SIZE.0,
+            SIZE.1,
+            e.to_string().replace('&', "&amp;").replace('<', "&lt;")
+        ),
     }
 }
 
-fn header(s: &mut String, title: &str) {
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{WIDTH}" height="{HEIGHT}" viewBox="0 0 {WIDTH} {HEIGHT}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="24" text-anchor="middle" font-size="15">{}</text>"#,
-        WIDTH / 2.0,
-        escape(title)
-    );
+/// The range of `values` with a margin; a flat series still gets a visible one.
+fn padded(values: impl Iterator<Item = f64> + Clone) -> std::ops::Range<f64> {
+    let lo = values.clone().fold(f64::INFINITY, f64::min);
+    let hi = values.fold(f64::NEG_INFINITY, f64::max);
+    let pad = if hi > lo {
+        0.04 * (hi - lo)
+    } else {
+        lo.abs().max(1.0) * 0.05
+    };
+    lo - pad..hi + pad
 }
 
 /// A line chart of `series` (non-finite points are skipped); `None` when no
@@ -81,104 +74,45 @@ pub fn line_chart(title: &str, x_label: &str, y_label: &str, series: &[Series]) 
     if all.is_empty() {
         return None;
     }
-    let bounds = |f: fn(&(f64, f64)) -> f64| {
-        let lo = all.iter().map(f).fold(f64::INFINITY, f64::min);
-        let hi = all.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
-        // A flat series still gets a visible range.
-        let pad = if hi > lo {
-            0.04 * (hi - lo)
-        } else {
-            lo.abs().max(1.0) * 0.05
-        };
-        (lo - pad, hi + pad)
-    };
-    let (x0, x1) = bounds(|p| p.0);
-    let (y0, y1) = bounds(|p| p.1);
-    let (ml, mr, mt, mb) = MARGIN;
-    let (pw, ph) = (WIDTH - ml - mr, HEIGHT - mt - mb);
-    let px = |x: f64| ml + (x - x0) / (x1 - x0) * pw;
-    let py = |y: f64| mt + ph - (y - y0) / (y1 - y0) * ph;
-
-    let mut s = String::new();
-    header(&mut s, title);
-    let _ = writeln!(
-        s,
-        r#"<rect x="{ml}" y="{mt}" width="{pw}" height="{ph}" fill="none" stroke="black"/>"#
-    );
-    for t in ticks(x0, x1) {
-        let x = px(t);
-        let _ = writeln!(
-            s,
-            r##"<line x1="{x:.1}" y1="{mt}" x2="{x:.1}" y2="{:.1}" stroke="#e6e6e6"/><text x="{x:.1}" y="{:.1}" text-anchor="middle">{}</text>"##,
-            mt + ph,
-            mt + ph + 16.0,
-            label(t)
-        );
-    }
-    for t in ticks(y0, y1) {
-        let y = py(t);
-        let _ = writeln!(
-            s,
-            r##"<line x1="{ml}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e6e6e6"/><text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"##,
-            ml + pw,
-            ml - 6.0,
-            y + 4.0,
-            label(t)
-        );
-    }
-    let _ = writeln!(
-        s,
-        r#"<text x="{:.1}" y="{:.1}" text-anchor="middle">{}</text>"#,
-        ml + pw / 2.0,
-        HEIGHT - 12.0,
-        escape(x_label)
-    );
-    let _ = writeln!(
-        s,
-        r#"<text transform="translate(18 {:.1}) rotate(-90)" text-anchor="middle">{}</text>"#,
-        mt + ph / 2.0,
-        escape(y_label)
-    );
-    for (k, sr) in series.iter().enumerate() {
-        let pts: Vec<(f64, f64)> = sr.points.iter().copied().filter(finite).collect();
-        let stride = pts.len().div_ceil(MAX_POINTS).max(1);
-        let path: Vec<String> = pts
-            .iter()
-            .step_by(stride)
-            .map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
-            .collect();
-        let _ = writeln!(
-            s,
-            r#"<polyline fill="none" stroke="{}" stroke-width="1.5" points="{}"/>"#,
-            sr.color,
-            path.join(" ")
-        );
-        if sr.dots {
-            for &(x, y) in &pts {
-                let _ = writeln!(
-                    s,
-                    r#"<circle cx="{:.1}" cy="{:.1}" r="3" fill="{}"/>"#,
-                    px(x),
-                    py(y),
-                    sr.color
-                );
+    let xs = padded(all.iter().map(|p| p.0));
+    let ys = padded(all.iter().map(|p| p.1));
+    Some(svg(|root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, (FONT, 16))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(64)
+            .build_cartesian_2d(xs, ys)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .light_line_style(RGBColor(0xf0, 0xf0, 0xf0))
+            .draw()?;
+        for s in series {
+            let points: Vec<(f64, f64)> = s.points.iter().copied().filter(finite).collect();
+            let stride = points.len().div_ceil(MAX_POINTS).max(1);
+            let color = s.color;
+            chart
+                .draw_series(LineSeries::new(
+                    points.iter().copied().step_by(stride),
+                    color.stroke_width(2),
+                ))?
+                .label(s.name)
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
+            if s.dots {
+                chart.draw_series(points.iter().map(|&p| Circle::new(p, 3, color.filled())))?;
             }
         }
-        let ly = mt + 16.0 + 16.0 * k as f64;
-        let lx = ml + pw - 170.0;
-        let _ = writeln!(
-            s,
-            r#"<line x1="{lx}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{}" stroke-width="2"/><text x="{:.1}" y="{ly:.1}">{}</text>"#,
-            ly - 4.0,
-            lx + 20.0,
-            ly - 4.0,
-            sr.color,
-            lx + 26.0,
-            escape(sr.name)
-        );
-    }
-    s.push_str("</svg>\n");
-    Some(s)
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(GREY)
+            .label_font((FONT, 12))
+            .draw()?;
+        Ok(())
+    }))
 }
 
 /// How [`route`] draws a route beyond its coordinates.
@@ -191,101 +125,108 @@ pub struct RouteStyle<'a> {
     pub labels: Option<&'a [String]>,
 }
 
-/// A route: `coords` in node order (depot, pickups 1..=n, deliveries n+1..=2n)
-/// inside the unit square, `tour` the 2n customers in visiting order. The
-/// depot is a black square, pickups blue dots, deliveries orange dots, each
-/// pair linked by a faint dashed line, and the tour green with an arrow on
-/// every leg (and back to the depot unless the route is open).
+/// A route: `coords` in node order (depot, pickups 1..=n, deliveries n+1..=2n),
+/// `tour` the 2n customers in visiting order. The depot is a black square,
+/// pickups blue dots, deliveries orange dots, each pair linked by a faint
+/// dashed line, and the tour green with an arrowhead in the middle of every
+/// leg (and back to the depot unless the route is open).
 pub fn route(title: &str, coords: &[(f64, f64)], tour: &[usize], style: RouteStyle) -> String {
     let nodes = coords.len();
     let n = nodes.saturating_sub(1) / 2;
-    let side = HEIGHT - MARGIN.2 - 20.0;
-    let (ox, oy) = ((WIDTH - side) / 2.0, MARGIN.2);
-    // The unit square, y up; coordinates outside it still land on the canvas's edge region.
-    let at = |v: usize| {
-        let (x, y) = coords[v];
-        (ox + x * side, oy + (1.0 - y) * side)
-    };
-    let mut s = String::new();
-    header(&mut s, title);
-    let _ = writeln!(
-        s,
-        r##"<defs><marker id="arrow" viewBox="0 0 10 10" refX="5" refY="5" markerWidth="7" markerHeight="7" orient="auto"><path d="M0,0 L10,5 L0,10 z" fill="{GREEN}"/></marker></defs>"##
-    );
-    let _ = writeln!(
-        s,
-        r##"<rect x="{ox}" y="{oy}" width="{side}" height="{side}" fill="none" stroke="#cccccc"/>"##
-    );
-    for i in 1..=n.min(nodes.saturating_sub(n + 1)) {
-        let ((ax, ay), (bx, by)) = (at(i), at(n + i));
-        let _ = writeln!(
-            s,
-            r#"<line x1="{ax:.1}" y1="{ay:.1}" x2="{bx:.1}" y2="{by:.1}" stroke="{GREY}" stroke-opacity="0.45" stroke-dasharray="4 3"/>"#
-        );
-    }
+    // The unit square, or more where nodes lie outside it, with equal axes.
+    let lo = coords.iter().flat_map(|&(x, y)| [x, y]).fold(0.0, f64::min);
+    let hi = coords.iter().flat_map(|&(x, y)| [x, y]).fold(1.0, f64::max);
+    let span = hi - lo;
+    let range = lo - 0.03 * span..hi + 0.03 * span;
     let visit: Vec<usize> = std::iter::once(0)
         .chain(tour.iter().copied().filter(|&v| v < nodes))
         .chain((!style.open).then_some(0))
         .collect();
-    for leg in visit.windows(2) {
-        let ((ax, ay), (bx, by)) = (at(leg[0]), at(leg[1]));
-        // Each leg is drawn as two halves so the arrowhead sits mid-leg.
-        let (mx, my) = ((ax + bx) / 2.0, (ay + by) / 2.0);
-        let _ = writeln!(
-            s,
-            r#"<polyline points="{ax:.1},{ay:.1} {mx:.1},{my:.1} {bx:.1},{by:.1}" fill="none" stroke="{GREEN}" stroke-width="2" marker-mid="url(#arrow)"/>"#
-        );
-    }
-    for v in 1..nodes {
-        let (x, y) = at(v);
-        let color = if v <= n { BLUE } else { ORANGE };
-        let _ = writeln!(s, r#"<circle cx="{x:.1}" cy="{y:.1}" r="5" fill="{color}"/>"#);
-        if nodes <= 41 {
-            let name = match style.labels {
-                Some(l) if l.len() == nodes => escape(&l[v]),
-                _ => v.to_string(),
-            };
-            let _ = writeln!(
-                s,
-                r#"<text x="{:.1}" y="{:.1}" font-size="10">{name}</text>"#,
-                x + 6.0,
-                y - 6.0
-            );
+    svg(|root| {
+        // A square plot area: the canvas is wider than tall.
+        let area = root.titled(title, (FONT, 16))?;
+        let side = SIZE.1 as i32 - 70;
+        let left = (SIZE.0 as i32 - side) / 2;
+        let mut chart = ChartBuilder::on(&area)
+            .margin_top(10)
+            .margin_bottom(30)
+            .margin_left(left)
+            .margin_right(left)
+            .build_cartesian_2d(range.clone(), range)?;
+        // The unit square the generators draw in, faintly.
+        let square = RGBColor(0xcc, 0xcc, 0xcc).stroke_width(1);
+        chart.draw_series(std::iter::once(Rectangle::new([(0.0, 0.0), (1.0, 1.0)], square)))?;
+        let pair = GREY.mix(0.5).stroke_width(1);
+        for i in 1..=n.min(nodes.saturating_sub(n + 1)) {
+            chart.draw_series(DashedLineSeries::new([coords[i], coords[n + i]], 4, 3, pair))?;
         }
-    }
-    if nodes > 0 {
-        let (x, y) = at(0);
-        let _ = writeln!(
-            s,
-            r#"<rect x="{:.1}" y="{:.1}" width="12" height="12" fill="black"/>"#,
-            x - 6.0,
-            y - 6.0
-        );
-    }
-    let ly = HEIGHT - 8.0;
-    let _ = writeln!(
-        s,
-        r#"<rect x="10" y="{:.1}" width="10" height="10" fill="black"/><text x="24" y="{ly:.1}">depot</text><circle cx="75" cy="{:.1}" r="5" fill="{BLUE}"/><text x="84" y="{ly:.1}">pickup</text><circle cx="140" cy="{:.1}" r="5" fill="{ORANGE}"/><text x="149" y="{ly:.1}">delivery</text>"#,
-        ly - 9.0,
-        ly - 4.0,
-        ly - 4.0
-    );
-    s.push_str("</svg>\n");
-    s
+        let head = 0.025 * span;
+        for leg in visit.windows(2) {
+            let ((ax, ay), (bx, by)) = (coords[leg[0]], coords[leg[1]]);
+            chart.draw_series(LineSeries::new([(ax, ay), (bx, by)], GREEN.stroke_width(2)))?;
+            let len = (bx - ax).hypot(by - ay);
+            if len > 1e-9 {
+                // An arrowhead at the leg's middle, pointing along it.
+                let (dx, dy) = ((bx - ax) / len, (by - ay) / len);
+                let (mx, my) = ((ax + bx) / 2.0, (ay + by) / 2.0);
+                let tip = (mx + dx * head / 2.0, my + dy * head / 2.0);
+                let back = |side: f64| (mx - dx * head / 2.0 - dy * side, my - dy * head / 2.0 + dx * side);
+                let arrow = vec![tip, back(0.35 * head), back(-0.35 * head)];
+                chart.draw_series(std::iter::once(Polygon::new(arrow, GREEN.filled())))?;
+            }
+        }
+        let label = |v: usize| match style.labels {
+            Some(l) if l.len() == nodes => l[v].clone(),
+            _ => v.to_string(),
+        };
+        // Labels only where they stay readable.
+        let labelled = nodes <= 41;
+        for (v, &at) in coords.iter().enumerate().skip(1) {
+            let color = if v <= n { BLUE } else { ORANGE };
+            let text = if labelled { label(v) } else { String::new() };
+            chart.draw_series(std::iter::once(
+                EmptyElement::at(at) + Circle::new((0, 0), 5, color.filled()) + Text::new(text, (6, -14), (FONT, 10)),
+            ))?;
+        }
+        if nodes > 0 {
+            chart.draw_series(std::iter::once(
+                EmptyElement::at(coords[0]) + Rectangle::new([(-6, -6), (6, 6)], BLACK.filled()),
+            ))?;
+        }
+        // The legend, in the canvas's bottom-left corner.
+        let y = SIZE.1 as i32 - 14;
+        let font = (FONT, 12).into_font();
+        root.draw(&(EmptyElement::at((10, y)) + Rectangle::new([(0, -5), (10, 5)], BLACK.filled())))?;
+        root.draw(&Text::new("depot", (24, y - 6), font.clone()))?;
+        root.draw(&Circle::new((80, y), 5, BLUE.filled()))?;
+        root.draw(&Text::new("pickup", (89, y - 6), font.clone()))?;
+        root.draw(&Circle::new((150, y), 5, ORANGE.filled()))?;
+        root.draw(&Text::new("delivery", (159, y - 6), font))?;
+        Ok(())
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn ticks_are_round_and_inside_the_range() {
-        assert_eq!(ticks(0.0, 10.0), vec![0.0, 2.0, 4.0, 6.0, 8.0, 10.0]);
-        let t = ticks(2.23, 2.61);
-        assert!(t.iter().all(|&v| (2.23..=2.61).contains(&v)), "{t:?}");
-        assert!(t.len() >= 3, "{t:?}");
-        assert_eq!(label(0.1 + 0.2), "0.3");
-        assert_eq!(label(2e-5), "2.0e-5");
+    /// The SVG elements of a kind whose attributes mention `needle`.
+    fn count(svg: &str, element: &str, needle: &str) -> usize {
+        svg.split('<')
+            .filter(|e| e.starts_with(element) && e.contains(needle))
+            .count()
+    }
+
+    /// The contents of every `<text>` element, trimmed.
+    fn texts(svg: &str) -> Vec<String> {
+        svg.split("<text")
+            .skip(1)
+            .filter_map(|t| Some(t.split_once('>')?.1.split("</text>").next()?.trim().to_string()))
+            .collect()
+    }
+
+    fn hex(c: RGBColor) -> String {
+        format!("#{:02X}{:02X}{:02X}", c.0, c.1, c.2)
     }
 
     #[test]
@@ -299,13 +240,21 @@ mod tests {
         let b = Series {
             name: "validation",
             color: GREEN,
-            points: vec![(3.0, 2.5)],
+            points: vec![(3.0, 2.5), (4.0, 2.4)],
             dots: true,
         };
         let svg = line_chart("t", "step", "cost", &[a, b]).unwrap();
-        assert_eq!(svg.matches("<polyline").count(), 2);
-        assert_eq!(svg.matches("<circle").count(), 1);
-        assert!(svg.contains("mean &lt;cost&gt;"));
+        // Each series: its curve and its legend line; the dots only for `dots`.
+        assert_eq!(count(&svg, "polyline", &hex(BLUE)), 2, "{svg}");
+        assert_eq!(count(&svg, "polyline", &hex(GREEN)), 2, "{svg}");
+        assert_eq!(count(&svg, "circle", &hex(GREEN)), 2, "{svg}");
+        assert_eq!(count(&svg, "circle", &hex(BLUE)), 0, "{svg}");
+        let t = texts(&svg);
+        assert!(t.contains(&"mean &lt;cost&gt;".to_string()), "{t:?}");
+        assert!(
+            t.contains(&"step".to_string()) && t.contains(&"cost".to_string()),
+            "axis titles: {t:?}"
+        );
         assert!(!svg.contains("NaN"));
         let empty = Series {
             name: "e",
@@ -317,12 +266,41 @@ mod tests {
     }
 
     #[test]
+    fn a_long_curve_is_thinned_to_at_most_max_points() {
+        let s = Series {
+            name: "loss",
+            color: RED,
+            points: (0..10 * MAX_POINTS).map(|i| (i as f64, (i as f64).sin())).collect(),
+            dots: false,
+        };
+        let svg = line_chart("t", "x", "y", &[s]).unwrap();
+        let curve = svg
+            .split('<')
+            .filter(|e| e.starts_with("polyline") && e.contains(&hex(RED)))
+            .map(|e| e.split("points=\"").nth(1).unwrap().split('"').next().unwrap())
+            .max_by_key(|p| p.len())
+            .unwrap();
+        let n = curve.split_whitespace().count();
+        assert!(n > MAX_POINTS / 2 && n <= MAX_POINTS, "{n} points");
+    }
+
+    #[test]
     fn a_route_draws_every_node_pair_and_leg() {
         let coords = [(0.5, 0.5), (0.1, 0.1), (0.9, 0.1), (0.1, 0.9), (0.9, 0.9)];
         let svg = route("r", &coords, &[1, 3, 2, 4], RouteStyle::default());
-        assert_eq!(svg.matches("<circle").count(), 4 + 2, "4 customers + 2 in the legend");
-        assert_eq!(svg.matches("stroke-dasharray").count(), 2, "two pairs");
-        assert_eq!(svg.matches("marker-mid").count(), 5, "depot, 4 customers, back");
+        // Four customers and two legend dots; one arrowhead per leg: depot,
+        // 4 customers, back.
+        assert_eq!(count(&svg, "circle", &hex(BLUE)), 2 + 1, "{svg}");
+        assert_eq!(count(&svg, "circle", &hex(ORANGE)), 2 + 1, "{svg}");
+        assert_eq!(count(&svg, "polygon", &hex(GREEN)), 5, "{svg}");
+        assert_eq!(count(&svg, "polyline", &hex(GREEN)), 5, "{svg}");
+        // Two pairs, each a dashed line of several grey pieces.
+        assert!(count(&svg, "polyline", &hex(GREY)) >= 2 * 2, "{svg}");
+        let t = texts(&svg);
+        assert!(
+            t.contains(&"3".to_string()) && t.contains(&"depot".to_string()),
+            "{t:?}"
+        );
         let labels: Vec<String> = ["+0", "+7", "+9", "-7", "-9"].map(String::from).to_vec();
         let open = RouteStyle {
             open: true,
@@ -330,17 +308,11 @@ mod tests {
         };
         let svg_open = route("r", &coords, &[1, 3, 2, 4], open);
         assert_eq!(
-            svg_open.matches("marker-mid").count(),
+            count(&svg_open, "polygon", &hex(GREEN)),
             4,
             "no leg back on an open route"
         );
-        assert!(
-            svg_open.contains(">-9</text>") && !svg_open.contains(">4</text>"),
-            "{svg_open}"
-        );
-        // The first leg leaves the depot (centre of the square).
-        let side = HEIGHT - MARGIN.2 - 20.0;
-        let depot = format!("{:.1},{:.1}", (WIDTH - side) / 2.0 + 0.5 * side, MARGIN.2 + 0.5 * side);
-        assert!(svg.contains(&format!(r#"<polyline points="{depot} "#)), "{svg}");
+        let t = texts(&svg_open);
+        assert!(t.contains(&"-9".to_string()) && !t.contains(&"4".to_string()), "{t:?}");
     }
 }

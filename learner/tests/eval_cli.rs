@@ -5,7 +5,7 @@ use std::path::Path;
 use std::process::Output;
 
 mod support;
-use support::cli::{learner, p, text};
+use support::cli::{arrowheads, learner, p, text};
 use support::data_dir;
 
 #[test]
@@ -464,7 +464,7 @@ fn eval_plots_every_route_and_an_f16_export_decodes_alike() {
     for k in 0..5 {
         let svg = std::fs::read_to_string(plots.join(format!("pdp10-uniform-v-{k:04}.svg"))).unwrap();
         assert!(svg.contains("gap") && svg.contains("model greedy"), "{svg}");
-        assert_eq!(svg.matches("marker-mid").count(), 11, "10 customers and the way back");
+        assert_eq!(arrowheads(&svg), 11, "10 customers and the way back");
     }
 }
 

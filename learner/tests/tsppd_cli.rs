@@ -6,7 +6,7 @@ use problem::data::{read_any, read_solutions};
 use std::path::{Path, PathBuf};
 
 mod support;
-use support::cli::{learner, p, text};
+use support::cli::{arrowheads, learner, p, svg_texts, text};
 
 /// Travel times, open route (zeros into -0); optimum 2950 = +1 -1 +2 -2.
 const MEAL: &str = "NAME: meal-2\nTYPE: TSP\nDIMENSION: 6\nEDGE_WEIGHT_TYPE: EXPLICIT\n\
@@ -102,12 +102,11 @@ fn the_policy_solves_files_with_coordinates_and_refuses_a_twin_without() {
         "scored by the file's own costs"
     );
     let svg = std::fs::read_to_string(plots.join("meal-2.svg")).unwrap();
-    assert_eq!(
-        svg.matches("marker-mid").count(),
-        4,
-        "an open route: 4 legs, none back to +0"
+    assert_eq!(arrowheads(&svg), 4, "an open route: 4 legs, none back to +0");
+    assert!(
+        svg_texts(&svg).contains(&"-2".to_string()),
+        "labels drawn as the file names them"
     );
-    assert!(svg.contains(">-2</text>"), "labels drawn as the file names them");
 
     let o = learner(&[
         "eval",

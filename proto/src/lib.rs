@@ -6,12 +6,6 @@ pub mod v1 {
     tonic::include_proto!("caadrl.v1");
 }
 
-/// Foxglove's 3D scene messages (`foxglove.SceneUpdate` and its parts), for
-/// the routes in MCAP logs.
-pub mod foxglove {
-    tonic::include_proto!("foxglove");
-}
-
 /// Actors and learners refuse peers with another version, naming both.
 /// 2: `Weights.closed` notices, which an actor of version 1 would take for
 /// weights that fail their hash check. 3: `Credit` in their place; an actor
@@ -66,28 +60,5 @@ mod tests {
             assert!(names.contains(&m), "{m} missing from {names:?}");
         }
         assert_eq!(file.service[0].method.len(), 3);
-    }
-
-    #[test]
-    fn the_descriptor_set_holds_foxglove_scenes_and_their_imports() {
-        let set = prost_types::FileDescriptorSet::decode(super::FILE_DESCRIPTOR_SET).unwrap();
-        let names: Vec<String> = set
-            .file
-            .iter()
-            .flat_map(|f| {
-                f.message_type
-                    .iter()
-                    .map(move |m| format!("{}.{}", f.package(), m.name()))
-            })
-            .collect();
-        for m in [
-            "foxglove.SceneUpdate",
-            "foxglove.SceneEntity",
-            "foxglove.LinePrimitive",
-            "google.protobuf.Timestamp",
-            "google.protobuf.Duration",
-        ] {
-            assert!(names.iter().any(|n| n == m), "{m} missing from the descriptor set");
-        }
     }
 }

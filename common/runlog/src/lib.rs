@@ -7,7 +7,11 @@
 //! ([`RunLog::end_step`]), so a learner killed with SIGKILL leaves every
 //! finished step readable; [`read`] recovers such a file up to its last
 //! complete chunk and says so.
+//!
+//! Live: [`RunLog::tee`] sends the same messages to a [`live::LiveTopics`],
+//! which a Foxglove WebSocket server shows as the run goes.
 
+pub mod live;
 pub mod scene;
 
 use proto::v1;
@@ -24,12 +28,48 @@ pub const EVENTS: &str = "/events";
 /// Each evaluation's route as a `foxglove.SceneUpdate` (Foxglove's 3D panel).
 pub const ROUTE: &str = "/eval/route";
 
+/// A topic's schema: the message's full name and the FileDescriptorSet that
+/// defines it (MCAP's and Foxglove's `protobuf` schema encoding).
+pub struct TopicSchema {
+    pub name: &'static str,
+    pub data: std::borrow::Cow<'static, [u8]>,
+}
+
+/// Every topic of the log with its schema: the project's own messages
+/// (`caadrl.v1`, compiled in the proto crate) and Foxglove's SceneUpdate, as
+/// the Foxglove SDK defines it.
+pub fn topics() -> [(&'static str, TopicSchema); 6] {
+    let own = |name| TopicSchema {
+        name,
+        data: std::borrow::Cow::Borrowed(proto::FILE_DESCRIPTOR_SET),
+    };
+    let scene = <scene::SceneUpdate as foxglove::Encode>::get_schema()
+        .expect("the Foxglove SDK gives SceneUpdate a schema")
+        .data;
+    [
+        (METRICS, own("caadrl.v1.TrainMetrics")),
+        (EPISODES, own("caadrl.v1.TrainedBatch")),
+        (EVAL, own("caadrl.v1.EvalResult")),
+        (WEIGHTS, own("caadrl.v1.WeightsInfo")),
+        (EVENTS, own("caadrl.v1.RunEvent")),
+        (
+            ROUTE,
+            TopicSchema {
+                name: "foxglove.SceneUpdate",
+                data: scene,
+            },
+        ),
+    ]
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum RunLogError {
     #[error("{path}: {message}")]
     Io { path: String, message: String },
     #[error("{path}: not an MCAP run log ({message})")]
     Format { path: String, message: String },
+    #[error("the live view: {0}")]
+    Live(String),
 }
 
 /// Writes one run's log.
@@ -38,6 +78,7 @@ pub struct RunLog {
     channels: BTreeMap<&'static str, u16>,
     sequence: u32,
     path: String,
+    live: Option<std::sync::Arc<live::LiveTopics>>,
 }
 
 fn now_ns() -> u64 {
@@ -62,16 +103,9 @@ impl RunLog {
             .create(BufWriter::new(file))
             .map_err(|e| io(&e))?;
         let mut channels = BTreeMap::new();
-        for (topic, message) in [
-            (METRICS, "caadrl.v1.TrainMetrics"),
-            (EPISODES, "caadrl.v1.TrainedBatch"),
-            (EVAL, "caadrl.v1.EvalResult"),
-            (WEIGHTS, "caadrl.v1.WeightsInfo"),
-            (EVENTS, "caadrl.v1.RunEvent"),
-            (ROUTE, "foxglove.SceneUpdate"),
-        ] {
+        for (topic, schema) in topics() {
             let schema = writer
-                .add_schema(message, "protobuf", proto::FILE_DESCRIPTOR_SET)
+                .add_schema(schema.name, "protobuf", &schema.data)
                 .map_err(|e| io(&e))?;
             let id = writer
                 .add_channel(schema, topic, "protobuf", &BTreeMap::new())
@@ -83,7 +117,13 @@ impl RunLog {
             channels,
             sequence: 0,
             path: p,
+            live: None,
         })
+    }
+
+    /// From now on, sends every message it writes also to `live`.
+    pub fn tee(&mut self, live: std::sync::Arc<live::LiveTopics>) {
+        self.live = Some(live);
     }
 
     fn write(&mut self, topic: &'static str, m: &impl prost::Message) -> Result<(), RunLogError> {
@@ -98,8 +138,12 @@ impl RunLog {
             publish_time: t,
         };
         self.sequence = self.sequence.wrapping_add(1);
+        let bytes = m.encode_to_vec();
+        if let Some(live) = &self.live {
+            live.send(topic, &bytes, t);
+        }
         self.writer
-            .write_to_known_channel(&header, &m.encode_to_vec())
+            .write_to_known_channel(&header, &bytes)
             .map_err(|e| RunLogError::Io {
                 path: self.path.clone(),
                 message: e.to_string(),
@@ -159,7 +203,7 @@ pub struct Recovered {
     pub weights: Vec<v1::WeightsInfo>,
     pub events: Vec<v1::RunEvent>,
     /// The `/eval/route` scenes (their data is also in `evals[..].route`).
-    pub scenes: Vec<proto::foxglove::SceneUpdate>,
+    pub scenes: Vec<scene::SceneUpdate>,
     /// None for a complete file; otherwise why reading stopped early.
     pub truncated: Option<String>,
     pub messages: usize,
@@ -221,9 +265,7 @@ pub fn read(path: &Path) -> Result<Recovered, RunLogError> {
             EVAL => out.evals.push(v1::EvalResult::decode(data).map_err(bad)?),
             WEIGHTS => out.weights.push(v1::WeightsInfo::decode(data).map_err(bad)?),
             EVENTS => out.events.push(v1::RunEvent::decode(data).map_err(bad)?),
-            ROUTE => out
-                .scenes
-                .push(proto::foxglove::SceneUpdate::decode(data).map_err(bad)?),
+            ROUTE => out.scenes.push(scene::SceneUpdate::decode(data).map_err(bad)?),
             _ => {}
         }
         out.messages += 1;

@@ -1,4 +1,5 @@
-//! A logged route drawn as a Foxglove 3D scene (`foxglove.SceneUpdate`), so a
+//! A logged route drawn as a Foxglove 3D scene (`foxglove.SceneUpdate`, the
+//! type and schema of Foxglove's SDK), so a
 //! user opening a run's MCAP log in Foxglove sees the validation route of
 //! each evaluation, step after step, in the 3D panel.
 //!
@@ -7,9 +8,10 @@
 //! each pickup–delivery pair a faint grey segment, the tour a green closed
 //! line with an arrow on every leg for its direction, and a title above.
 
-use proto::foxglove::{
+pub use foxglove::messages::SceneUpdate;
+use foxglove::messages::{
     ArrowPrimitive, Color, CubePrimitive, KeyValuePair, LinePrimitive, Point3, Pose, Quaternion, SceneEntity,
-    SceneUpdate, SpherePrimitive, TextPrimitive, Vector3, line_primitive,
+    SpherePrimitive, TextPrimitive, Timestamp, Vector3, line_primitive,
 };
 use proto::v1;
 
@@ -59,10 +61,11 @@ pub fn route_scene(route: &v1::Route, step: u64, time_ns: u64) -> SceneUpdate {
     let xy = |node: usize| (route.coords[2 * node], route.coords[2 * node + 1]);
     let nodes = route.coords.len() / 2;
     let n = nodes.saturating_sub(1) / 2;
-    let stamp = Some(prost_types::Timestamp {
-        seconds: (time_ns / 1_000_000_000) as i64,
-        nanos: (time_ns % 1_000_000_000) as i32,
-    });
+    // Saturates in 2106, where Foxglove's u32 seconds end.
+    let stamp = Some(Timestamp::new(
+        u32::try_from(time_ns / 1_000_000_000).unwrap_or(u32::MAX),
+        (time_ns % 1_000_000_000) as u32,
+    ));
     let point = |node: usize| {
         let (x, y) = xy(node);
         Point3 { x, y, z: 0.0 }
@@ -190,8 +193,8 @@ mod tests {
         let e = &s.entities[0];
         assert_eq!(e.id, "tiny");
         assert_eq!(e.frame_id, FRAME);
-        assert_eq!(e.timestamp.unwrap().seconds, 1);
-        assert_eq!(e.timestamp.unwrap().nanos, 500_000_000);
+        assert_eq!(e.timestamp.unwrap().sec(), 1);
+        assert_eq!(e.timestamp.unwrap().nsec(), 500_000_000);
         assert_eq!(e.cubes.len(), 1);
         assert_eq!(e.spheres.len(), 4);
         let colors: Vec<_> = e.spheres.iter().map(|s| s.color.unwrap().b).collect();

@@ -182,7 +182,7 @@ impl Drop for Member {
 }
 
 /// Compares without an early exit, so timing does not reveal a token's prefix.
-fn same_secret(a: &[u8], b: &[u8]) -> bool {
+pub(crate) fn same_secret(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 

@@ -8,6 +8,7 @@
 //! config, decoded weights and credit the workers read, a queue of batches
 //! they send). [`wire`] converts between the messages and the project's
 //! types; [`intake`] checks what actors send and assembles training batches.
+//! [`live`] serves a run live to Foxglove, behind the same token as gRPC.
 
 pub mod credit;
 pub mod grpc;
@@ -15,6 +16,7 @@ pub mod hub;
 pub mod intake;
 pub mod ipc;
 pub mod link;
+pub mod live;
 pub mod wire;
 
 pub use hub::{Hub, Inbound, PushTally, Refusal};

@@ -11,6 +11,7 @@ use anyhow::{Context, Result, bail};
 use policy::rollout::{Decode, rollouts_per_instance};
 use proto::v1;
 use runlog::RunLog;
+use runlog::live::LiveTopics;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
@@ -18,6 +19,7 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 use training::Learner;
 use transport::intake::Assembler;
+use transport::live::{self, LiveOptions, LiveServer};
 use transport::wire::model_to_wire;
 use transport::{Hub, Inbound, grpc, ipc, unique_id, weights_message};
 
@@ -49,8 +51,12 @@ impl<'a> Server<'a> {
             transports.admits,
             log_dir.display()
         );
+        if let Some(line) = transports.live_line() {
+            eprintln!("{line}");
+        }
         let supervisor = start_actors(cfg, &log_dir)?;
-        let log = open_log(cfg, &log_dir, &learner, resume)?;
+        let live = transports.live.as_ref().map(|(_, topics)| topics.clone());
+        let log = open_log(cfg, &log_dir, &learner, resume, live)?;
         // A resumed run continues the file; a fresh one into the same dir starts it anew.
         let metrics = std::fs::OpenOptions::new()
             .create(true)
@@ -172,6 +178,8 @@ pub(super) struct Transports {
     pub(super) grpc_address: String,
     /// How gRPC admits actors, for the start-up line: "", " over TLS", ...
     admits: String,
+    /// `--live`: the Foxglove WebSocket server and the topics it serves.
+    live: Option<(LiveServer, Arc<LiveTopics>)>,
 }
 
 impl Transports {
@@ -198,10 +206,24 @@ impl Transports {
             ""
         };
         let admits = format!("{tls}{token}");
+        let live_token = security.token.clone();
         let serving = grpc::serve(hub.clone(), listener, security, async {
             let _ = shutdown_rx.await;
         });
         let server = rt.spawn(async move { serving.await.map_err(|e| e.to_string()) });
+        let live = match cfg.live {
+            None => None,
+            Some(port) => {
+                let topics = Arc::new(LiveTopics::new()?);
+                let options = LiveOptions {
+                    bind: cfg.live_bind.clone(),
+                    port,
+                    token: live_token,
+                };
+                let server = rt.block_on(live::serve(topics.context(), Some(topics.listener()), options))?;
+                Some((server, topics))
+            }
+        };
         let ipc_thread = ipc::serve_learner(hub.clone(), Arc::new(AtomicBool::new(false)))?;
         Ok(Transports {
             rt,
@@ -210,7 +232,22 @@ impl Transports {
             ipc_thread,
             grpc_address,
             admits,
+            live,
         })
+    }
+
+    /// The start-up line of the live view, when there is one.
+    fn live_line(&self) -> Option<String> {
+        let (server, _) = self.live.as_ref()?;
+        let token = if self.admits.contains("token") {
+            "/?token=TOKEN (the gRPC auth token)"
+        } else {
+            ""
+        };
+        Some(format!(
+            "learner: live view for Foxglove on ws://{}{token} (Open connection > Foxglove WebSocket; docs/live.md)",
+            server.address()
+        ))
     }
 
     /// Stops serving, once the hub has told the actors the run is over:
@@ -221,8 +258,12 @@ impl Transports {
         let restarts = supervisor.map_or(0, |s| s.stop());
         let _ = self.shutdown.send(());
         let server = self.server;
+        let live = self.live;
         self.rt.block_on(async {
             let _ = tokio::time::timeout(Duration::from_secs(2), server).await;
+            if let Some((live, _)) = live {
+                let _ = tokio::time::timeout(Duration::from_secs(2), live.stop()).await;
+            }
         });
         self.rt.shutdown_timeout(Duration::from_millis(200));
         restarts
@@ -245,12 +286,21 @@ fn start_actors(cfg: &ServeConfig, log_dir: &Path) -> Result<Option<Supervisor>>
     Ok(Some(Supervisor::start(cfg, log_dir)?))
 }
 
-/// The run's MCAP log, opening with the config and, for a resumed run or
-/// one from a policy, where it continues from.
-fn open_log(cfg: &ServeConfig, log_dir: &Path, learner: &Learner, resume: bool) -> Result<RunLog> {
+/// The run's MCAP log (sent live too, with `--live`), opening with the
+/// config and, for a resumed run or one from a policy, where it continues from.
+fn open_log(
+    cfg: &ServeConfig,
+    log_dir: &Path,
+    learner: &Learner,
+    resume: bool,
+    live: Option<Arc<LiveTopics>>,
+) -> Result<RunLog> {
     let previous_log = newest_log(log_dir);
     let log_name = log_name(log_dir, learner.step);
     let mut log = RunLog::create(&log_dir.join(&log_name))?;
+    if let Some(live) = live {
+        log.tee(live);
+    }
     let event = |kind: &str, text: String| v1::RunEvent {
         step: learner.step,
         kind: kind.into(),

@@ -22,3 +22,16 @@ pub fn text(o: &Output) -> String {
 pub fn p(path: &Path) -> &str {
     path.to_str().unwrap()
 }
+
+/// The legs of a route figure (`--plot`): one arrowhead, an SVG polygon, each.
+pub fn arrowheads(svg: &str) -> usize {
+    svg.matches("<polygon").count()
+}
+
+/// The contents of a figure's `<text>` elements, trimmed.
+pub fn svg_texts(svg: &str) -> Vec<String> {
+    svg.split("<text")
+        .skip(1)
+        .filter_map(|t| Some(t.split_once('>')?.1.split("</text>").next()?.trim().to_string()))
+        .collect()
+}
