@@ -447,6 +447,34 @@ fn a_grpc_actor_beyond_max_actors_waits_for_a_slot() {
     assert_eq!(actors, vec!["1"], "{s}");
 }
 
+/// Two gRPC actors started with the same `--id` would share one credit
+/// account unnoticed: the learner says so, on stderr and as an `id_shared`
+/// event, and training goes on.
+#[test]
+fn two_grpc_actors_with_one_id_are_named_and_training_goes_on() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-dup-{}", std::process::id());
+    let mut l = learner(dir.path(), &run, &["--max-steps", "100000"]);
+    let url = grpc_url(&mut l);
+    let args = ["--learner", &url, "--run", &run, "--workers", "1", "--id", "4"];
+    let mut first = actor(&args);
+    first.wait_for("weights version", Duration::from_secs(60));
+    let mut second = actor(&args);
+    let line = l.wait_for("gRPC connections open at once", Duration::from_secs(60));
+    assert!(line.contains("actor id 4") && line.contains("--id"), "{line}");
+    wait_more_steps(dir.path(), 2);
+    signal(l.child.id(), "-TERM");
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "learner failed:\n{text}");
+    let _ = first.finish(Duration::from_secs(30));
+    let _ = second.finish(Duration::from_secs(30));
+    let log = runlog::read(&dir.path().join("run.mcap")).unwrap();
+    let shared: Vec<_> = log.events.iter().filter(|e| e.kind == "id_shared").collect();
+    assert_eq!(shared.len(), 1, "{shared:?}");
+    assert_eq!(shared[0].actor_id, 4);
+}
+
 /// An unwritable checkpoint directory (here a file stands where it should
 /// be): every checkpoint fails with a clear line and an MCAP event, training
 /// goes on, and the final one lands in a rescue directory.

@@ -85,7 +85,7 @@ impl Learner for LearnerService {
         })?;
         // The stream is this actor's connection: its credit lives and dies with it.
         let (actor, incarnation) = (r.actor_id, r.incarnation);
-        self.hub.join(actor, incarnation, r.workers);
+        self.hub.join_grpc(actor, incarnation, r.workers);
         let member = Member {
             hub: self.hub.clone(),
             actor,
@@ -177,7 +177,7 @@ struct Member {
 
 impl Drop for Member {
     fn drop(&mut self) {
-        self.hub.leave(self.actor, self.incarnation);
+        self.hub.leave_grpc(self.actor, self.incarnation);
     }
 }
 

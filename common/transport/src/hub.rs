@@ -45,6 +45,12 @@ pub struct Hub {
     /// Actors over shared memory, by id: their incarnation (the process's
     /// hello nonce). They leave the ledger when their heartbeats stop.
     ipc_actors: Mutex<HashMap<u32, u64>>,
+    /// Open gRPC weights streams, by actor id: their incarnations. Two at once
+    /// for one id share its credit account (see [`Hub::join_grpc`]).
+    grpc_streams: Mutex<HashMap<u32, Vec<u64>>>,
+    /// Ids that had more than one open gRPC stream since the loop last asked,
+    /// with how many were open.
+    shared_ids: Mutex<Vec<(u32, usize)>>,
     next_actor: AtomicU32,
     seen: Mutex<HashMap<u32, Instant>>,
     grpc_watchers: AtomicUsize,
@@ -144,6 +150,8 @@ impl Hub {
             credits: watch::Sender::new(0),
             expired: Mutex::new(Vec::new()),
             ipc_actors: Mutex::new(HashMap::new()),
+            grpc_streams: Mutex::new(HashMap::new()),
+            shared_ids: Mutex::new(Vec::new()),
             next_actor: AtomicU32::new(first_actor_id),
             seen: Mutex::new(HashMap::new()),
             grpc_watchers: AtomicUsize::new(0),
@@ -315,6 +323,48 @@ impl Hub {
         self.with_ledger(|l, _| l.leave(actor, incarnation));
     }
 
+    /// A gRPC actor opened its weights stream (see [`Hub::join`]). Credit is
+    /// kept per id, the newest connection's, so a second stream open at once
+    /// under the same id (two actors given one `--id`, or a restart whose old
+    /// connection has not closed yet) is noted for [`Hub::take_shared_ids`].
+    pub fn join_grpc(&self, actor: u32, incarnation: u64, workers: u32) {
+        let open = {
+            let mut streams = self.grpc_streams.lock().expect("hub lock");
+            let open = streams.entry(actor).or_default();
+            open.push(incarnation);
+            open.len()
+        };
+        if open > 1 {
+            self.shared_ids.lock().expect("hub lock").push((actor, open));
+        }
+        self.join(actor, incarnation, workers);
+    }
+
+    /// A gRPC actor's weights stream closed.
+    pub fn leave_grpc(&self, actor: u32, incarnation: u64) {
+        {
+            let mut streams = self.grpc_streams.lock().expect("hub lock");
+            if let Some(open) = streams.get_mut(&actor) {
+                open.retain(|&i| i != incarnation);
+                if open.is_empty() {
+                    streams.remove(&actor);
+                }
+            }
+        }
+        self.leave(actor, incarnation);
+    }
+
+    /// The ids that had several gRPC streams open at once since the last
+    /// call, each with the most that were open.
+    pub fn take_shared_ids(&self) -> Vec<(u32, usize)> {
+        let mut noted = std::mem::take(&mut *self.shared_ids.lock().expect("hub lock"));
+        noted.sort_unstable();
+        noted.reverse();
+        noted.dedup_by_key(|(id, _)| *id);
+        noted.reverse();
+        noted
+    }
+
     /// The credit of `actor`, as the wire carries it.
     pub fn credit_for(&self, actor: u32) -> Option<v1::Credit> {
         self.ledger.lock().expect("hub lock").credit(actor).map(credit_to_wire)
@@ -452,6 +502,29 @@ mod tests {
             rollouts: vec![v1::Rollout::default(); rollouts],
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn two_grpc_streams_open_at_once_under_one_id_are_noted_and_a_clean_restart_is_not() {
+        let (hub, _inbox) = Hub::new(v1::RunConfig::default(), v1::Weights::default(), 0, 2);
+        // A restart: the old stream closes before the new one opens.
+        hub.join_grpc(7, 1, 1);
+        hub.leave_grpc(7, 1);
+        hub.join_grpc(7, 2, 1);
+        hub.join_grpc(8, 3, 1);
+        assert_eq!(hub.take_shared_ids(), vec![]);
+        // Two actors given --id 7, then a third.
+        hub.join_grpc(7, 4, 1);
+        hub.join_grpc(7, 5, 1);
+        assert_eq!(hub.take_shared_ids(), vec![(7, 3)]);
+        assert_eq!(hub.take_shared_ids(), vec![], "each is told once");
+        // The newest connection holds the id's credit account.
+        assert_eq!(hub.credit_for(7).map(|c| c.incarnation), Some(5));
+        hub.leave_grpc(7, 4);
+        hub.leave_grpc(7, 5);
+        hub.leave_grpc(7, 2);
+        hub.join_grpc(7, 6, 1);
+        assert_eq!(hub.take_shared_ids(), vec![]);
     }
 
     #[test]
