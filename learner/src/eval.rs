@@ -84,6 +84,8 @@ pub struct EvalSummary {
     /// Mean gap in percent over the instances that have a reference.
     pub mean_gap_pct: Option<f64>,
     pub with_reference: usize,
+    /// Mean reference cost over the instances that have one.
+    pub mean_reference: Option<f64>,
     pub mean_time_s: f64,
     pub wall_s: f64,
     pub records: Vec<SolutionRecord>,
@@ -283,6 +285,13 @@ pub fn run(opts: &EvalOptions) -> Result<EvalSummary> {
         mean_cost: records.iter().map(|r| r.cost).sum::<f64>() / count,
         mean_gap_pct: (!gaps.is_empty()).then(|| gaps.iter().sum::<f64>() / gaps.len() as f64),
         with_reference: gaps.len(),
+        mean_reference: (!gaps.is_empty()).then(|| {
+            records
+                .iter()
+                .filter_map(|r| refs.get(&r.name).map(|rf| rf.cost))
+                .sum::<f64>()
+                / gaps.len() as f64
+        }),
         mean_time_s: records.iter().map(|r| r.time_s).sum::<f64>() / count,
         wall_s,
         records,

@@ -1,8 +1,10 @@
 //! `learner report CASES.toml`: runs a list of (solver or checkpoint,
 //! dataset, decoding) cases through `learner eval` and writes the paper-style
 //! table (objective, gap %, time per instance) as Markdown and CSV, with the
-//! machine that measured it. Each case's per-instance solution lines are kept
-//! beside the table, so every row can be recomputed from them.
+//! machine that measured it, and below it the same rows in the paper's layout
+//! (a class per row, the decodings side by side, the published figure
+//! beside ours). Each case's per-instance solution lines are kept beside the
+//! table, so every row can be recomputed from them.
 
 use crate::eval::{EvalOptions, EvalSummary, ModelOptions, SolverKind};
 use anyhow::{Context, Result, bail};
@@ -36,6 +38,18 @@ struct CaseFile {
     #[serde(default)]
     title: Option<String>,
     case: Vec<Case>,
+    /// Published mean costs, for the table in the paper's layout.
+    #[serde(default)]
+    paper: Vec<Published>,
+}
+
+/// A mean cost the paper published for one class's set.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Published {
+    /// The dataset's file stem, as the rows name it (`pdp40-cluster-v`).
+    pub dataset: String,
+    pub cost: f64,
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -65,6 +79,8 @@ pub struct Row {
     pub instances: usize,
     pub mean_cost: f64,
     pub mean_gap_pct: Option<f64>,
+    /// Mean reference cost of the instances with one.
+    pub mean_reference: Option<f64>,
     pub seconds_per_instance: f64,
     /// The case's solution lines (relative to the output dir).
     pub lines: String,
@@ -189,13 +205,16 @@ pub fn run(o: &ReportOptions) -> Result<Vec<Row>> {
             instances: s.instances,
             mean_cost: s.mean_cost,
             mean_gap_pct: s.mean_gap_pct,
+            mean_reference: s.mean_reference,
             seconds_per_instance: s.mean_time_s,
             lines,
         });
     }
     let title = file.title.unwrap_or_else(|| "Results".into());
     let command = format!("learner report {}", o.cases.display());
-    std::fs::write(o.out.join("results.md"), markdown(&title, &rows, &machine(), &command))?;
+    let mut md = markdown(&title, &rows, &machine(), &command);
+    md += &paper_layout(&rows, &file.paper);
+    std::fs::write(o.out.join("results.md"), md)?;
     std::fs::write(o.out.join("results.csv"), csv(&rows))?;
     eprintln!(
         "report: wrote {} rows to {}/results.md and results.csv",
@@ -232,6 +251,70 @@ pub fn markdown(title: &str, rows: &[Row], machine: &str, command: &str) -> Stri
     s
 }
 
+/// The decodings of the paper's table, in its column order.
+const PAPER_DECODINGS: [&str; 3] = ["greedy", "greedy x8", "sample:1280"];
+
+/// The table in the paper's layout: one row per class whose own policy
+/// (`CAADRL CLASS` on `CLASS-v`) was measured, with the paper's published
+/// mean cost, the references' mean, then per decoding the mean cost, gap
+/// and time per instance. Empty when no row is a policy on its own class.
+pub fn paper_layout(rows: &[Row], published: &[Published]) -> String {
+    let mut classes: Vec<&str> = Vec::new();
+    for r in rows {
+        let class = r.dataset.strip_suffix("-v").unwrap_or(&r.dataset);
+        if r.label == format!("CAADRL {class}") && !classes.contains(&class) {
+            classes.push(class);
+        }
+    }
+    if classes.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from("\n## In the paper's layout\n\n");
+    s += "Each class's own policy on its set; paper: the mean cost the CAADRL paper published for the class \
+          (- where it gives none); reference: the mean of the set's references. Per decoding: mean cost, gap %, \
+          seconds per instance.\n\n";
+    s += "| class | paper | reference |";
+    for d in PAPER_DECODINGS {
+        let _ = write!(s, " {d} | gap % | s |");
+    }
+    s += "\n|---|---|---|";
+    s += &"---|---|---|".repeat(PAPER_DECODINGS.len());
+    s += "\n";
+    for class in classes {
+        let dataset = format!("{class}-v");
+        let own = |d: &str| {
+            rows.iter()
+                .find(|r| r.dataset == dataset && r.label == format!("CAADRL {class}") && r.decoding == d)
+        };
+        let paper = published
+            .iter()
+            .find(|p| p.dataset == dataset)
+            .map_or("-".into(), |p| format!("{:.3}", p.cost));
+        let reference = rows
+            .iter()
+            .filter(|r| r.dataset == dataset)
+            .find_map(|r| r.mean_reference)
+            .map_or("-".into(), |c| format!("{c:.4}"));
+        let _ = write!(s, "| {class} | {paper} | {reference} |");
+        for d in PAPER_DECODINGS {
+            match own(d) {
+                Some(r) => {
+                    let _ = write!(
+                        s,
+                        " {:.4} | {} | {:.4} |",
+                        r.mean_cost,
+                        gap(r.mean_gap_pct),
+                        r.seconds_per_instance
+                    );
+                }
+                None => s += " - | - | - |",
+            }
+        }
+        s += "\n";
+    }
+    s
+}
+
 pub fn csv(rows: &[Row]) -> String {
     let mut s =
         String::from("label,dataset,decoding,instances,mean_cost,mean_gap_percent,seconds_per_instance,lines\n");
@@ -250,4 +333,46 @@ pub fn csv(rows: &[Row]) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(label: &str, dataset: &str, decoding: &str, cost: f64) -> Row {
+        Row {
+            label: label.into(),
+            dataset: dataset.into(),
+            decoding: decoding.into(),
+            instances: 100,
+            mean_cost: cost,
+            mean_gap_pct: Some(1.0),
+            mean_reference: Some(3.5),
+            seconds_per_instance: 0.01,
+            lines: String::new(),
+        }
+    }
+
+    #[test]
+    fn the_papers_layout_has_a_row_per_class_with_its_own_policy_only() {
+        let rows = [
+            row("heuristic", "pdp40-cluster-v", "-", 3.5),
+            row("CAADRL pdp20-cluster", "pdp40-cluster-v", "greedy", 3.9),
+            row("CAADRL pdp40-cluster", "pdp40-cluster-v", "greedy", 3.6),
+            row("CAADRL pdp40-cluster", "pdp40-cluster-v", "sample:1280", 3.55),
+            row("CAADRL pdp20-uniform", "pdp40-uniform-v", "greedy", 7.0),
+        ];
+        let published = [Published {
+            dataset: "pdp40-cluster-v".into(),
+            cost: 3.551,
+        }];
+        let t = paper_layout(&rows, &published);
+        let lines: Vec<&str> = t.lines().filter(|l| l.starts_with("| pdp")).collect();
+        assert_eq!(
+            lines,
+            vec!["| pdp40-cluster | 3.551 | 3.5000 | 3.6000 | 1.000 | 0.0100 | - | - | - | 3.5500 | 1.000 | 0.0100 |"],
+            "{t}"
+        );
+        assert_eq!(paper_layout(&rows[..2], &published), "", "no class's own policy");
+    }
 }
