@@ -29,6 +29,7 @@ use std::sync::atomic::AtomicBool;
 /// --batch-size instances and broadcasts the new weights. `--actors N` starts
 /// N local actors itself. Metrics, checkpoints and a summary go to --log-dir;
 /// Ctrl-C (or SIGTERM) writes a checkpoint and stops, --resume continues.
+/// `--live PORT` serves the run to Foxglove as it trains (docs/live.md).
 ///
 /// Example: learner --actors 2 --problem pdp10-cluster --batch-size 64 --max-steps 100
 ///
