@@ -357,12 +357,13 @@ impl Hub {
     /// The ids that had several gRPC streams open at once since the last
     /// call, each with the most that were open.
     pub fn take_shared_ids(&self) -> Vec<(u32, usize)> {
-        let mut noted = std::mem::take(&mut *self.shared_ids.lock().expect("hub lock"));
-        noted.sort_unstable();
-        noted.reverse();
-        noted.dedup_by_key(|(id, _)| *id);
-        noted.reverse();
-        noted
+        let noted = std::mem::take(&mut *self.shared_ids.lock().expect("hub lock"));
+        let mut most = std::collections::BTreeMap::new();
+        for (id, open) in noted {
+            let m = most.entry(id).or_insert(open);
+            *m = (*m).max(open);
+        }
+        most.into_iter().collect()
     }
 
     /// The credit of `actor`, as the wire carries it.

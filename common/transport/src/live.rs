@@ -115,9 +115,9 @@ impl LiveServer {
         self.address
     }
 
-    /// Clients connected now (through the gate, where there is one).
-    pub fn clients(&self) -> usize {
-        self.server.client_count()
+    /// Whether connections must present the auth token (a gate stands in front).
+    pub fn needs_token(&self) -> bool {
+        self.gate.is_some()
     }
 
     /// Stops accepting and closes every client's connection.

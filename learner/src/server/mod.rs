@@ -303,22 +303,27 @@ impl Server<'_> {
     /// What the intake and the hub noted since the last step, to `/events`.
     fn log_events(&mut self) -> Result<()> {
         let refusals = self.refusal_log.new_events(&self.hub, self.learner.step);
-        let shared = self.hub.take_shared_ids().into_iter().map(|(actor, open)| {
-            let text = format!(
-                "actor id {actor}: {open} gRPC connections open at once. Either a restarted actor whose \
+        let step = self.learner.step;
+        let shared: Vec<v1::RunEvent> = self
+            .hub
+            .take_shared_ids()
+            .into_iter()
+            .map(|(actor, open)| {
+                let text = format!(
+                    "actor id {actor}: {open} gRPC connections open at once. Either a restarted actor whose \
                  old connection has not closed yet (it will), or actors started with the same --id, which \
                  then share one credit account: give each its own --id, or leave --id out"
-            );
-            eprintln!("learner: {text}");
-            v1::RunEvent {
-                step: self.learner.step,
-                kind: "id_shared".into(),
-                actor_id: actor,
-                text,
-                ..Default::default()
-            }
-        });
-        let shared: Vec<_> = shared.collect();
+                );
+                eprintln!("learner: {text}");
+                v1::RunEvent {
+                    step,
+                    kind: "id_shared".into(),
+                    actor_id: actor,
+                    text,
+                    ..Default::default()
+                }
+            })
+            .collect();
         for e in self.intake.events.drain(..).chain(refusals).chain(shared) {
             self.log.event(&e)?;
         }

@@ -239,7 +239,7 @@ impl Transports {
     /// The start-up line of the live view, when there is one.
     fn live_line(&self) -> Option<String> {
         let (server, _) = self.live.as_ref()?;
-        let token = if self.admits.contains("token") {
+        let token = if server.needs_token() {
             "/?token=TOKEN (the gRPC auth token)"
         } else {
             ""
