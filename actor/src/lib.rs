@@ -220,7 +220,7 @@ fn worker(link: &Link, w: u32, stop: &AtomicBool, batches: &AtomicU64, rollouts:
             actor: c.actor_id,
             worker: w,
         };
-        let (batch, p_stay) = generate_batch(
+        let (mut batch, p_stay) = generate_batch(
             &snap.policy,
             snap.version,
             snap.class,
@@ -231,6 +231,11 @@ fn worker(link: &Link, w: u32, stop: &AtomicBool, batches: &AtomicU64, rollouts:
             k,
         );
         k += 1;
+        if c.make_targets {
+            // The imitation targets: made here, beside the rollouts, so more
+            // actor hosts make more of them (see training's OptimConfig).
+            batch.make_targets(c.heuristic_share);
+        }
         let n = batch.trajectories() as u64;
         let msg = batch_to_wire(&batch, &c.run, sequence, p_stay.unwrap_or(f64::NAN));
         sequence += 1;

@@ -7,11 +7,16 @@
 #   learner/scripts/time-to-quality.sh                      # pdp20-uniform, 600 s each
 #   SECONDS_EACH=120 learner/scripts/time-to-quality.sh pdp10
 #   SKIP_REFERENCE=1 learner/scripts/time-to-quality.sh     # this project's run only
+#   GENERATOR=cluster SKIP_REFERENCE=1 learner/scripts/time-to-quality.sh   # pdp20-cluster
+#   LEARNER_ARGS="--self-imitation 0.5 --imitation-targets actors" SKIP_REFERENCE=1 learner/scripts/time-to-quality.sh
 #
 # Environment: LEARNER (a built learner; default the release build under
 # CARGO_TARGET_DIR or target/, with `actor` beside it), PY (a Python with torch;
 # default what ../shared/reference/setup.sh prints), SECONDS_EACH (600),
-# BATCH (64), LEARNER_ARGS (more flags for the learner, e.g. "--max-staleness 0").
+# BATCH (64), LEARNER_ARGS (more flags for the learner, e.g. "--max-staleness 0"),
+# GENERATOR (uniform, or cluster: the reference draws uniform instances only, so
+# it needs SKIP_REFERENCE=1), KEEP_RUN (a directory to keep the run's logs in;
+# default a temporary one, removed).
 # Stop other work on the machine first: both programs take all its cores.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -20,22 +25,34 @@ secs=${SECONDS_EACH:-600}
 batch=${BATCH:-64}
 learner=${LEARNER:-${CARGO_TARGET_DIR:-target}/release/learner}
 [ -x "$learner" ] || { echo "time-to-quality.sh: no learner at $learner: run cargo build --release, or set LEARNER" >&2; exit 2; }
-data=../shared/data/$problem-uniform-v.jsonl
+generator=${GENERATOR:-uniform}
+case "$generator" in
+  uniform) ;;
+  cluster) [ -n "${SKIP_REFERENCE:-}" ] || { echo "time-to-quality.sh: GENERATOR=cluster needs SKIP_REFERENCE=1 (pomo_ttq.py draws uniform instances only)" >&2; exit 2; } ;;
+  *) echo "time-to-quality.sh: GENERATOR must be uniform or cluster, not $generator" >&2; exit 2 ;;
+esac
+data=../shared/data/$problem-$generator-v.jsonl
 [ -f "$data" ] || { echo "time-to-quality.sh: no shared set $data (problem pdp10, pdp20, pdp40 or pdp80)" >&2; exit 2; }
-work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
+if [ -n "${KEEP_RUN:-}" ]; then
+  # The run's logs (metrics.jsonl, the validations in run.mcap) kept for a curve.
+  work=$KEEP_RUN
+  mkdir -p "$work"
+else
+  work=$(mktemp -d)
+  trap 'rm -rf "$work"' EXIT
+fi
 
 gap() { # the mean gap line of `learner eval`
   "$learner" eval --data "$data" --solver model --checkpoint "$1" --augment "$2" 2>&1 |
     awk '/^mean gap/ {print $3}'
 }
 
-echo "time-to-quality.sh: $(date -u +%FT%TZ), $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $problem-uniform, batch $batch, $secs s each" >&2
+echo "time-to-quality.sh: $(date -u +%FT%TZ), $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $problem-$generator, batch $batch, $secs s each" >&2
 echo "| program | steps | instances trained | received | stale | learner idle | greedy gap % | greedy x8 gap % |"
 echo "|---|---|---|---|---|---|---|---|"
 
 # shellcheck disable=SC2086 # LEARNER_ARGS is a list of flags
-"$learner" --actors 2 --problem "$problem-uniform" --batch-size "$batch" --max-time "$secs" \
+"$learner" --actors 2 --problem "$problem-$generator" --batch-size "$batch" --max-time "$secs" \
   --port 0 --bind 127.0.0.1 --run "ttq-$$" --log-dir "$work/run" ${LEARNER_ARGS:-} \
   > "$work/learner.log" 2>&1 || { tail -20 "$work/learner.log" >&2; exit 1; }
 g1=$(gap "$work/run/checkpoint" 1)

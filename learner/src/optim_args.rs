@@ -50,6 +50,18 @@ pub struct OptimArgs {
     /// docs/training.md, `optim.imitation_starts`); 0 is off.
     #[arg(long, value_name = "W")]
     pub imitation_starts: Option<f64>,
+    /// Who makes the self-imitation targets: `learner` (it decodes each
+    /// instance in the eight views) or `actors` (each improves its own best
+    /// rollouts with the solvers and sends them with the rollouts, so target
+    /// making scales with the actor hosts). See docs/training.md,
+    /// `optim.imitation_targets`.
+    #[arg(long, value_name = "WHO")]
+    pub imitation_targets: Option<training::ImitationTargets>,
+    /// With `--imitation-targets actors`: the share (0 to 1) of instances
+    /// whose target the heuristic solver also tries, the shorter kept
+    /// (`optim.imitation_heuristic`); costs the actors far more than the search.
+    #[arg(long, value_name = "SHARE")]
+    pub imitation_heuristic: Option<f64>,
 }
 
 impl OptimArgs {
@@ -77,6 +89,8 @@ impl OptimArgs {
             imitation_samples: self.imitation_samples.unwrap_or(base.imitation_samples),
             imitation_search: self.imitation_search.unwrap_or(base.imitation_search),
             imitation_starts: self.imitation_starts.unwrap_or(base.imitation_starts),
+            imitation_targets: self.imitation_targets.unwrap_or(base.imitation_targets),
+            imitation_heuristic: self.imitation_heuristic.unwrap_or(base.imitation_heuristic),
             ..base
         }
     }
@@ -93,4 +107,8 @@ pub fn as_flags(e: &str) -> String {
         .replace("optim.imitation_samples", "--imitation-samples")
         .replace("optim.imitation_search = true", "--imitation-search")
         .replace("optim.imitation_starts", "--imitation-starts")
+        .replace("optim.imitation_targets = \"actors\"", "--imitation-targets actors")
+        .replace("optim.imitation_heuristic", "--imitation-heuristic")
+        .replace("optim.imitation_search", "--imitation-search")
+        .replace("optim.imitation_samples", "--imitation-samples")
 }

@@ -102,6 +102,8 @@ fn the_single_process_trainer_states_the_same_optimiser_defaults() {
         "imitation_samples",
         "imitation_search",
         "imitation_starts",
+        "imitation_targets",
+        "imitation_heuristic",
     ] {
         let (a, b) = (server.get(flag), train.get(flag));
         assert!(
@@ -110,5 +112,5 @@ fn the_single_process_trainer_states_the_same_optimiser_defaults() {
         );
         shared += 1;
     }
-    assert_eq!(shared, 8);
+    assert_eq!(shared, 10);
 }

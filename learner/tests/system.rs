@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::Command;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use training::{Learner, OptimConfig, train_single_process};
+use training::{ImitationTargets, Learner, OptimConfig, train_single_process};
 use transport::intake::RejectReason;
 
 mod support;
@@ -281,21 +281,72 @@ fn synchronous_training_matches_the_single_process_trainer() {
         .map(|r| r["loss"].as_f64().unwrap())
         .collect();
     check_log(dir.path());
-
-    let cfg: PolicyConfig = serde_json::from_str(MODEL).unwrap();
     let optim = OptimConfig {
         lr: 1e-3,
         ..OptimConfig::default()
     };
+    assert_same_losses(&system, &single_process_losses(optim, steps));
+}
+
+/// The losses of [`synchronous_run`]'s steps in the single-process trainer.
+fn single_process_losses(optim: OptimConfig, steps: u64) -> Vec<f64> {
+    let cfg: PolicyConfig = serde_json::from_str(MODEL).unwrap();
     let mut reference = Learner::new(&cfg, optim, 7, &Backend::Flex.device().unwrap());
     let mut single = Vec::new();
     train_single_process(&mut reference, "pdp10-cluster".parse().unwrap(), 16, steps, |s| {
         single.push(s.loss)
     });
+    single
+}
+
+fn assert_same_losses(system: &[f64], single: &[f64]) {
     assert_eq!(system.len(), single.len(), "{system:?} vs {single:?}");
-    for (k, (a, b)) in system.iter().zip(&single).enumerate() {
+    for (k, (a, b)) in system.iter().zip(single).enumerate() {
         assert!((a - b).abs() < 1e-5, "step {k}: system {a} vs single process {b}");
     }
+}
+
+#[test]
+fn the_actors_imitation_targets_are_the_single_process_trainers_and_are_reported() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-targets-{}", std::process::id());
+    let flags = [
+        "--self-imitation",
+        "0.2",
+        "--imitation-targets",
+        "actors",
+        "--imitation-heuristic",
+        "0.25",
+        // A checkpoint at the last step prints a progress line.
+        "--checkpoint-every",
+        "5",
+    ];
+    let out = synchronous_run(dir.path(), &run, &flags);
+    let m = metrics(dir.path());
+    let f = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k} in {r}"));
+    for r in &m {
+        assert_eq!(f(r, "target_share"), 1.0, "every instance came with its target: {r}");
+        assert!(f(r, "target_gain") >= 0.0 && f(r, "imitation_loss") > 0.0, "{r}");
+    }
+    // Else the targets could be the rollouts themselves.
+    assert!(
+        m.iter().any(|r| f(r, "target_gain") > 0.0),
+        "no target beat its best rollout"
+    );
+    assert!(
+        out.contains("targets 100% gain"),
+        "the progress line shows them:\n{out}"
+    );
+    let optim = OptimConfig {
+        lr: 1e-3,
+        self_imitation: 0.2,
+        imitation_targets: ImitationTargets::Actors,
+        imitation_heuristic: 0.25,
+        ..OptimConfig::default()
+    };
+    let system: Vec<f64> = m.iter().map(|r| f(r, "loss")).collect();
+    assert_same_losses(&system, &single_process_losses(optim, 5));
 }
 
 #[test]

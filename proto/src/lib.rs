@@ -11,7 +11,9 @@ pub mod v1 {
 /// weights that fail their hash check. 3: `Credit` in their place; an actor
 /// of version 2 would sample without it. 4: the weights' tensors are named
 /// under `encoder.` and `decoder.`, which a peer of version 3 cannot load.
-pub const PROTOCOL_VERSION: u32 = 4;
+/// 5: `RunConfig.make_targets`, which an actor of version 4 would ignore,
+/// leaving a learner that imitates actors' targets with nothing to imitate.
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// The FileDescriptorSet of the schema (with its imports), the schema data
 /// MCAP's protobuf encoding asks for.

@@ -15,6 +15,7 @@ use crate::rollout::{Decode, rollout};
 use problem::Instance;
 use problem::generator::{Generator, ProblemClass};
 use problem::rng::Pcg64;
+use problem::solver::{Solution, TargetMaker, heuristic_turn, make_target};
 use problem::symmetry::symmetric_copies;
 
 /// A batch of POMO trajectories from one actor worker.
@@ -32,11 +33,36 @@ pub struct ActorBatch {
     pub behaviour_log_prob: Vec<f64>,
     /// [B * P] costs as the actor computed them.
     pub costs: Vec<f64>,
+    /// [B] each instance's imitation target, a tour the solvers made from
+    /// its rollouts ([`ActorBatch::make_targets`]), or empty: none made.
+    pub targets: Vec<Option<Solution>>,
 }
 
 impl ActorBatch {
     pub fn trajectories(&self) -> usize {
         self.actions.len()
+    }
+
+    /// Gives every instance its imitation target ([`make_target`]): its
+    /// shortest rollout improved by local search and, for `heuristic_share`
+    /// of the instances ([`heuristic_turn`]), the heuristic solver's tour
+    /// where that is shorter.
+    pub fn make_targets(&mut self, heuristic_share: f64) {
+        let p = self.per_instance;
+        self.targets = self
+            .instances
+            .iter()
+            .enumerate()
+            .map(|(k, inst)| {
+                let rows = k * p..(k + 1) * p;
+                let maker = if heuristic_turn(k, heuristic_share) {
+                    TargetMaker::Heuristic
+                } else {
+                    TargetMaker::Search
+                };
+                Some(make_target(inst, &self.actions[rows.clone()], &self.costs[rows], maker))
+            })
+            .collect();
     }
 }
 
@@ -116,6 +142,7 @@ pub fn generate_batch(
         behaviour_log_prob: batch.rollouts.iter().map(|r| r.log_prob).collect(),
         costs: batch.rollouts.iter().map(|r| r.cost).collect(),
         instances: insts,
+        targets: Vec::new(),
     };
     (out, batch.mean_p_stay)
 }

@@ -13,181 +13,14 @@ use serde::{Deserialize, Serialize};
 mod adam;
 mod checkpoint;
 mod local;
+mod optim_config;
 mod trajectories;
 
 pub use adam::FusedAdam;
 pub use checkpoint::export_policy;
 pub use local::train_single_process;
+pub use optim_config::{ImitationTargets, OptimConfig};
 pub use trajectories::Trajectories;
-
-/// Optimisation settings of the learner.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct OptimConfig {
-    /// Adam learning rate (paper: 1e-4), before any milestone.
-    pub lr: f64,
-    /// Learner steps at which the rate is multiplied by `lr_gamma` (POMO's
-    /// step schedule, `MultiStepLR`): the update from step s uses
-    /// `lr * lr_gamma^k`, k the number of milestones <= s. Empty: constant.
-    /// The rate follows from the step alone, so a resumed run continues the
-    /// schedule where it stopped.
-    pub lr_milestones: Vec<u64>,
-    /// The factor applied at each milestone (POMO: 0.1).
-    pub lr_gamma: f64,
-    /// Clip the global gradient norm to this value (off by default).
-    pub grad_clip_norm: Option<f32>,
-    /// Weight trajectories from older weights by min(1, pi/mu) (detached).
-    pub importance_weight: bool,
-    /// The teacher-forced pass runs on chunks of instances whose queries x
-    /// nodes (P x T x N per instance, P counting self-imitation's targets)
-    /// stay under this many elements, gradients accumulated: it bounds the
-    /// learner's memory (about 320 bytes per element were measured with the
-    /// default model). Chunks also hold at most 32 instances (larger ones
-    /// were slower), and one runs on each of rayon's threads at a time, so up
-    /// to that many are in memory.
-    pub chunk_elements: usize,
-    /// Train each instance in this many of the unit square's eight symmetries
-    /// (1: as drawn), all their rollouts sharing one baseline: Sym-NCO's
-    /// symmetric baseline (Kim et al. 2022). A batch's instances then come in
-    /// groups of this many, an instance and its copies, and the baseline is
-    /// the mean over the group's `symmetries x n` rollouts instead of the
-    /// instance's n. Every copy has the same optimum, so a copy whose
-    /// rollouts are all worse than its group's is pushed off them even when
-    /// its n starts agree with each other (where POMO's baseline gives them
-    /// no signal). Only symmetries that keep the generator's distribution
-    /// make sense ([`problem::Distribution::symmetries_kept`]).
-    pub symmetries: usize,
-    /// The advantage of each baseline group's best rollout (its leader) is
-    /// multiplied by this (1: POMO as published): Leader Reward (Wang et al.
-    /// 2024). Every figure this project is judged by is a best-of-many one
-    /// (multi-start greedy, sampling, x8), which the mean reward POMO
-    /// maximises does not favour; the leader's advantage is never negative,
-    /// so a larger weight pushes harder towards each instance's best tour.
-    pub leader_weight: f64,
-    /// Weight of a self-imitation term (0: off): the loss adds this times
-    /// -mean log pi(tour*), tour* being each instance's shortest tour over
-    /// multi-start greedy in all eight symmetries (x8), decoded by the
-    /// current weights. The policy is not equivariant, so the eight views
-    /// act as an ensemble that finds tours the instance's own view does not
-    /// sample (pdp10-cluster: greedy x8 0.057 % where 1280 samples of the
-    /// drawn view get 0.688 %); this distils them into that view. It costs
-    /// an x8 greedy decode of every instance in every step.
-    pub self_imitation: f64,
-    /// With [`OptimConfig::self_imitation`] on, tour* is also searched among
-    /// this many sampled tours in each of the eight views (0: greedy only).
-    /// Once the drawn view's own samples beat its x8 greedy tours
-    /// (pdp10-uniform: sample:1280 0.78 %, x8 greedy 1.63 %), greedy targets
-    /// teach it nothing better than it has; sampled ones still can. It costs
-    /// 8 x this many more decoded tours per instance and step.
-    pub imitation_samples: usize,
-    /// With [`OptimConfig::self_imitation`] on, improve each target with the
-    /// heuristic solver's precedence-preserving local search
-    /// ([`problem::solver::local_search`]) before it is imitated. The policy's
-    /// best tours are often a few moves from far better ones (pdp10-uniform
-    /// at step 17235: x8 and 16-sample targets 0.66 % above the heuristic
-    /// solver's tours, 0.03 % after local search; pdp20-uniform 2.6 -> 0.8 %),
-    /// so the term teaches what the policy could not find by itself. The
-    /// policy still proposes every tour (an improvement operator, as a search
-    /// in AlphaZero's policy iteration); the search costs about 1 ms per
-    /// instance at pdp20, against the eight views' decoding.
-    pub imitation_search: bool,
-    /// Weight of a second self-imitation term (0: off): -mean log pi over
-    /// one target per pickup start, for each start the shortest of the same
-    /// decoded tours that begins there (each improved by the search with
-    /// [`OptimConfig::imitation_search`]). Multi-start greedy is the best of
-    /// every start's argmax path, and [`OptimConfig::self_imitation`]'s one
-    /// target per instance teaches only the path of one start
-    /// (pdp20-uniform at step 19632: greedy 6.10 % where sample:1280 reaches
-    /// 1.42 %). Either weight, or both, may be on; the targets' decoding is
-    /// shared, this term costs n times their teacher-forced pass and search.
-    pub imitation_starts: f64,
-}
-
-impl Default for OptimConfig {
-    fn default() -> Self {
-        OptimConfig {
-            lr: 1e-4,
-            lr_milestones: Vec::new(),
-            lr_gamma: 0.1,
-            grad_clip_norm: None,
-            importance_weight: true,
-            chunk_elements: 1_000_000,
-            symmetries: 1,
-            leader_weight: 1.0,
-            self_imitation: 0.0,
-            imitation_samples: 0,
-            imitation_search: false,
-            imitation_starts: 0.0,
-        }
-    }
-}
-
-impl OptimConfig {
-    /// The learning rate of the update that starts at learner step `step`.
-    pub fn lr_at(&self, step: u64) -> f64 {
-        let passed = self.lr_milestones.iter().filter(|&&m| m <= step).count();
-        self.lr * self.lr_gamma.powi(passed as i32)
-    }
-
-    /// Refuses a schedule that cannot train, naming the field.
-    pub fn check(&self) -> Result<(), String> {
-        if self.lr <= 0.0 || !self.lr.is_finite() {
-            return Err(format!("optim.lr must be a positive number, not {}", self.lr));
-        }
-        if self.lr_gamma <= 0.0 || !self.lr_gamma.is_finite() {
-            return Err(format!(
-                "optim.lr_gamma must be a positive number, not {}",
-                self.lr_gamma
-            ));
-        }
-        if !(1..=8).contains(&self.symmetries) {
-            return Err(format!(
-                "optim.symmetries must be between 1 (none) and 8 (all of the unit square's), not {}",
-                self.symmetries
-            ));
-        }
-        if !(self.leader_weight >= 1.0 && self.leader_weight.is_finite()) {
-            return Err(format!(
-                "optim.leader_weight must be a number >= 1 (1: plain POMO), not {}",
-                self.leader_weight
-            ));
-        }
-        if !(self.self_imitation >= 0.0 && self.self_imitation.is_finite()) {
-            return Err(format!(
-                "optim.self_imitation must be a number >= 0 (0: off), not {}",
-                self.self_imitation
-            ));
-        }
-        if !(self.imitation_starts >= 0.0 && self.imitation_starts.is_finite()) {
-            return Err(format!(
-                "optim.imitation_starts must be a number >= 0 (0: off), not {}",
-                self.imitation_starts
-            ));
-        }
-        let imitating = self.self_imitation > 0.0 || self.imitation_starts > 0.0;
-        if self.imitation_samples > 0 && !imitating {
-            return Err(format!(
-                "optim.imitation_samples = {} needs optim.self_imitation or optim.imitation_starts > 0 \
-                 (it chooses their targets)",
-                self.imitation_samples
-            ));
-        }
-        if self.imitation_search && !imitating {
-            return Err(
-                "optim.imitation_search = true needs optim.self_imitation or optim.imitation_starts > 0 \
-                 (it improves their targets)"
-                    .into(),
-            );
-        }
-        if self.lr_milestones.windows(2).any(|w| w[0] >= w[1]) {
-            return Err(format!(
-                "optim.lr_milestones must be increasing steps, not {:?}",
-                self.lr_milestones
-            ));
-        }
-        Ok(())
-    }
-}
 
 /// What one learner step measured.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -199,6 +32,16 @@ pub struct StepStats {
     pub best_cost: f64,
     /// Mean importance weight applied (1 when on-policy).
     pub mean_weight: f64,
+    /// Self-imitation's term before its weight: -mean log pi(target).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub imitation_loss: Option<f64>,
+    /// Of the batch's instances, the share that came with an actor's target.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_share: Option<f64>,
+    /// The actors' targets' mean gain over their instance's shortest rollout,
+    /// (best - target) / best.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target_gain: Option<f64>,
 }
 
 /// What [`Learner::gradients`] returns.
@@ -208,6 +51,9 @@ pub struct BatchGradients {
     pub loss: f64,
     /// The sum of the importance weights over the batch's trajectories.
     pub weight_sum: f64,
+    /// The self-imitation term's value before its weight (-mean log pi of
+    /// the targets), when the loss has one.
+    pub imitation: Option<f64>,
 }
 
 /// The teacher-forcing contexts of every decided step of every trajectory,
@@ -326,6 +172,13 @@ impl Learner {
     /// [`Learner::loss`] under `model` from its encoding `enc` of the instances
     /// (see [`Learner::log_probs_of`]).
     fn loss_of(&self, model: &Policy, enc: &Encoded, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
+        let (loss, weight, _) = self.loss_parts(model, enc, traj);
+        (loss, weight)
+    }
+
+    /// [`Learner::loss_of`] and the self-imitation term's own value
+    /// (-mean log pi of its targets, before its weight), when it has one.
+    fn loss_parts(&self, model: &Policy, enc: &Encoded, traj: &Trajectories) -> (Tensor<1>, Tensor<2>, Option<f64>) {
         let (b, p) = (traj.instances.len(), traj.per_instance);
         let log_pi = self.log_probs_of(model, enc, traj);
         let tensor = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, p]), &self.device);
@@ -345,18 +198,36 @@ impl Learner {
         let loss = (weight.clone() * advantage * log_pi).mean().neg();
         let (w_best, w_starts) = (self.config.self_imitation, self.config.imitation_starts);
         if w_best == 0.0 && w_starts == 0.0 {
-            return (loss, weight);
+            return (loss, weight, None);
+        }
+        if self.config.imitation_targets == ImitationTargets::Actors {
+            // -mean log pi over the instances whose actor sent a target.
+            let (targets, have) = traj.actor_targets();
+            let count = have.iter().filter(|&&h| h).count();
+            if count == 0 {
+                return (loss, weight, None);
+            }
+            let mask: Vec<f32> = have.iter().map(|&h| f32::from(u8::from(h))).collect();
+            let mask = Tensor::<2>::from_data(TensorData::new(mask, [b, 1]), &self.device);
+            let nll = (self.log_probs_of(model, enc, &targets) * mask)
+                .sum()
+                .div_scalar(count as f32)
+                .neg();
+            let value = scalar(&nll);
+            return (loss + nll.mul_scalar(w_best), weight, Some(value));
         }
         let per_start = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
         let search = self.config.imitation_search;
         let nll = |t: &Trajectories| self.log_probs_of(model, enc, t).mean().neg();
-        let mut loss = loss;
+        let (mut loss, mut value) = (loss, None);
         if w_best > 0.0 {
             let mut best = per_start.shortest_per_instance();
             if search {
                 best = best.improved_by_local_search();
             }
-            loss = loss + nll(&best).mul_scalar(w_best);
+            let term = nll(&best);
+            value = Some(scalar(&term));
+            loss = loss + term.mul_scalar(w_best);
         }
         if w_starts > 0.0 {
             let mut starts = per_start;
@@ -365,7 +236,7 @@ impl Learner {
             }
             loss = loss + nll(&starts).mul_scalar(w_starts);
         }
-        (loss, weight)
+        (loss, weight, value)
     }
 
     /// The gradients of [`Learner::loss`] over the batch, computed in chunks
@@ -374,11 +245,15 @@ impl Learner {
     /// sum of importance weights.
     pub fn gradients(&self, traj: &Trajectories) -> BatchGradients {
         let n = traj.instances[0].n_pairs();
-        let (g, _) = self.chunked_gradients(traj.instances.len(), traj.per_instance, n, |model, range| {
+        let b = traj.instances.len();
+        let (mut g, parts) = self.chunked_gradients(b, traj.per_instance, n, |model, range| {
+            let share = range.len() as f64 / b as f64;
             let part = traj.slice(range);
             let enc = encode_as_given(model, &part.instances);
-            (self.loss_of(model, &enc, &part), ())
+            let (loss, weight, imitation) = self.loss_parts(model, &enc, &part);
+            ((loss, weight), imitation.map(|v| v * share))
         });
+        g.imitation = parts.into_iter().flatten().reduce(|a, b| a + b);
         g
     }
 
@@ -394,6 +269,7 @@ impl Learner {
         chunk_loss: impl Fn(&Policy, std::ops::Range<usize>) -> ((Tensor<1>, Tensor<2>), T) + Sync,
     ) -> (BatchGradients, Vec<T>) {
         // Self-imitation's targets go through the teacher-forced pass beside the rollouts.
+        // (The actors' targets, one per instance, count as the first.)
         let targets = usize::from(self.config.self_imitation > 0.0)
             + if self.config.imitation_starts > 0.0 { n_pairs } else { 0 };
         let per_instance = (p + targets) * (2 * n_pairs) * (2 * n_pairs + 1);
@@ -434,6 +310,7 @@ impl Learner {
             grads: accumulator.grads(),
             loss,
             weight_sum,
+            imitation: None,
         };
         (g, extras)
     }
@@ -444,38 +321,43 @@ impl Learner {
         let forced = self.model.config().pomo_start == PomoStart::Pickups;
         // A class whose every step is forced (one pair, pickup start) has
         // nothing to learn: the step is counted and the weights kept.
-        let (loss_value, weight_sum) = if decided_steps(traj.instances[0].n_pairs(), forced).is_empty() {
-            (0.0, (b * p) as f64)
+        let (loss_value, weight_sum, imitation) = if decided_steps(traj.instances[0].n_pairs(), forced).is_empty() {
+            (0.0, (b * p) as f64, None)
         } else {
             let g = self.gradients(traj);
             self.apply(g)
         };
         self.step += 1;
-        self.stats(traj, loss_value, weight_sum)
+        self.stats(traj, loss_value, weight_sum, imitation)
     }
 
-    /// Adam on the batch's gradients; returns its loss and weight sum.
-    fn apply(&mut self, g: BatchGradients) -> (f64, f64) {
+    /// Adam on the batch's gradients; returns its loss, weight sum and
+    /// imitation term.
+    fn apply(&mut self, g: BatchGradients) -> (f64, f64, Option<f64>) {
         self.model = self
             .optim
             .step(self.config.lr_at(self.step), self.model.clone(), g.grads);
-        (g.loss, g.weight_sum)
+        (g.loss, g.weight_sum, g.imitation)
     }
 
     /// A finished step's statistics.
-    fn stats(&self, traj: &Trajectories, loss: f64, weight_sum: f64) -> StepStats {
+    fn stats(&self, traj: &Trajectories, loss: f64, weight_sum: f64, imitation: Option<f64>) -> StepStats {
         let (b, p) = (traj.instances.len(), traj.per_instance);
         let best: f64 = traj
             .costs
             .chunks(p)
             .map(|c| c.iter().cloned().fold(f64::INFINITY, f64::min))
             .sum();
+        let targets = traj.target_stats();
         StepStats {
             step: self.step,
             loss,
             mean_cost: traj.costs.iter().sum::<f64>() / (b * p) as f64,
             best_cost: best / b as f64,
             mean_weight: weight_sum / (b * p) as f64,
+            imitation_loss: imitation,
+            target_share: targets.map(|t| t.0),
+            target_gain: targets.map(|t| t.1),
         }
     }
 }

@@ -1,7 +1,7 @@
 //! Single-process training: the learner samples its own rollouts, and one
 //! encoder pass serves both them and the teacher-forced pass.
 
-use super::{Learner, StepStats, Trajectories, encode_as_given};
+use super::{ImitationTargets, Learner, StepStats, Trajectories, encode_as_given};
 use policy::PomoStart;
 use policy::rollout::{
     Decode, RolloutBatch, decided_steps, decode_seeded, instance_seeds, rollout, rollouts_per_instance,
@@ -41,22 +41,37 @@ impl Learner {
         }
         let seeds = instance_seeds(instances.len(), decode, rng);
         let p = rollouts_per_instance(n, decode);
-        let (g, parts) = self.chunked_gradients(instances.len(), p, n, |model, range| {
+        let b = instances.len();
+        let actor_targets = self.config.imitation_targets == ImitationTargets::Actors;
+        let (g, parts) = self.chunked_gradients(b, p, n, |model, range| {
+            let (share, first) = (range.len() as f64 / b as f64, range.start);
             let part = &instances[range.clone()];
             let enc = encode_as_given(model, part);
             let arrays = model.inference_arrays(&enc);
             let batch = decode_seeded(model, &[arrays], part, decode, &seeds[range]);
-            let traj = Trajectories::from_rollouts(part.to_vec(), &batch);
-            (self.loss_of(model, &enc, &traj), batch)
+            let mut traj = Trajectories::from_rollouts(part.to_vec(), &batch);
+            if actor_targets {
+                // This process is its own actor: the targets an actor would send.
+                traj = traj.with_targets(self.config.imitation_heuristic, first);
+            }
+            let (loss, weight, imitation) = self.loss_parts(model, &enc, &traj);
+            ((loss, weight), (batch, traj.targets, imitation.map(|v| v * share)))
         });
-        let batch = RolloutBatch::concat(parts);
-        let (loss, weight_sum) = self.apply(g);
+        let (mut batches, mut targets, mut imitation) = (Vec::new(), Vec::new(), None);
+        for (batch, t, i) in parts {
+            batches.push(batch);
+            targets.extend(t);
+            imitation = match (imitation, i) {
+                (Some(a), Some(b)) => Some(a + b),
+                (a, b) => a.or(b),
+            };
+        }
+        let batch = RolloutBatch::concat(batches);
+        let (loss, weight_sum, _) = self.apply(g);
         self.step += 1;
-        let stats = self.stats(
-            &Trajectories::from_rollouts(instances.to_vec(), &batch),
-            loss,
-            weight_sum,
-        );
+        let mut traj = Trajectories::from_rollouts(instances.to_vec(), &batch);
+        traj.targets = targets;
+        let stats = self.stats(&traj, loss, weight_sum, imitation);
         (stats, batch)
     }
 }

@@ -4,6 +4,7 @@
 
 use policy::Policy;
 use problem::Instance;
+use problem::solver::Solution;
 
 /// Trajectories to learn from: `per_instance` rollouts of each instance,
 /// row-major [B, P].
@@ -17,6 +18,9 @@ pub struct Trajectories<'a> {
     pub behaviour_log_prob: Vec<f64>,
     /// [B * P] tour costs.
     pub costs: Vec<f64>,
+    /// [B] each instance's imitation target made by its actor
+    /// ([`policy::sampling::ActorBatch::targets`]), or empty: none came.
+    pub targets: Vec<Option<Solution>>,
 }
 
 impl<'a> Trajectories<'a> {
@@ -32,6 +36,20 @@ impl<'a> Trajectories<'a> {
                 .flat_map(|b| b.behaviour_log_prob.iter().copied())
                 .collect(),
             costs: batches.iter().flat_map(|b| b.costs.iter().copied()).collect(),
+            targets: if batches.iter().all(|b| b.targets.is_empty()) {
+                Vec::new()
+            } else {
+                batches
+                    .iter()
+                    .flat_map(|b| {
+                        if b.targets.is_empty() {
+                            vec![None; b.instances.len()]
+                        } else {
+                            b.targets.clone()
+                        }
+                    })
+                    .collect()
+            },
         }
     }
 
@@ -40,11 +58,12 @@ impl<'a> Trajectories<'a> {
         let p = self.per_instance;
         let rows = range.start * p..range.end * p;
         Trajectories {
-            instances: self.instances[range].to_vec(),
+            instances: self.instances[range.clone()].to_vec(),
             per_instance: p,
             actions: self.actions[rows.clone()].to_vec(),
             behaviour_log_prob: self.behaviour_log_prob[rows.clone()].to_vec(),
             costs: self.costs[rows].to_vec(),
+            targets: self.targets.get(range).map_or_else(Vec::new, <[_]>::to_vec),
         }
     }
 
@@ -68,6 +87,7 @@ impl<'a> Trajectories<'a> {
             actions: Vec::with_capacity(instances.len() * n),
             behaviour_log_prob: Vec::with_capacity(instances.len() * n),
             costs: Vec::with_capacity(instances.len() * n),
+            targets: Vec::new(),
         };
         /// Instance `i`'s rollouts in all eight views.
         fn views(b: &policy::rollout::RolloutBatch, i: usize) -> std::slice::Iter<'_, policy::rollout::Rollout> {
@@ -109,6 +129,7 @@ impl<'a> Trajectories<'a> {
             actions: rows.iter().map(|&k| self.actions[k].clone()).collect(),
             behaviour_log_prob: rows.iter().map(|&k| self.behaviour_log_prob[k]).collect(),
             costs: rows.iter().map(|&k| self.costs[k]).collect(),
+            targets: Vec::new(),
         }
     }
 
@@ -155,7 +176,88 @@ impl<'a> Trajectories<'a> {
             actions: batch.rollouts.iter().map(|r| r.actions.clone()).collect(),
             behaviour_log_prob: batch.rollouts.iter().map(|r| r.log_prob).collect(),
             costs: batch.rollouts.iter().map(|r| r.cost).collect(),
+            targets: Vec::new(),
         }
+    }
+
+    /// Each instance's target made from its own rollouts by the solvers, as
+    /// an actor makes them ([`policy::sampling::ActorBatch::make_targets`]):
+    /// for the single-process trainer, which is its own actor. These
+    /// instances are a batch's from number `first` on (the heuristic's turns
+    /// count from the batch's first instance).
+    pub fn with_targets(mut self, heuristic_share: f64, first: usize) -> Self {
+        use problem::solver::{TargetMaker, heuristic_turn, make_target};
+        use rayon::prelude::*;
+        let p = self.per_instance;
+        self.targets = (0..self.instances.len())
+            .into_par_iter()
+            .map(|k| {
+                let maker = if heuristic_turn(first + k, heuristic_share) {
+                    TargetMaker::Heuristic
+                } else {
+                    TargetMaker::Search
+                };
+                let rows = k * p..(k + 1) * p;
+                Some(make_target(
+                    self.instances[k],
+                    &self.actions[rows.clone()],
+                    &self.costs[rows],
+                    maker,
+                ))
+            })
+            .collect();
+        self
+    }
+
+    /// The actors' targets as trajectories, one row per instance (an
+    /// instance without one takes its first rollout), and which rows hold a
+    /// real target: the rows to teacher-force and the mask of the term.
+    pub fn actor_targets(&self) -> (Trajectories<'a>, Vec<bool>) {
+        let p = self.per_instance;
+        let have: Vec<bool> = (0..self.instances.len())
+            .map(|k| self.targets.get(k).is_some_and(Option::is_some))
+            .collect();
+        let (actions, costs) = (0..self.instances.len())
+            .map(|k| match self.targets.get(k).and_then(Option::as_ref) {
+                Some(t) => (t.tour.clone(), t.cost),
+                None => (self.actions[k * p].clone(), self.costs[k * p]),
+            })
+            .unzip();
+        let t = Trajectories {
+            instances: self.instances.clone(),
+            per_instance: 1,
+            actions,
+            behaviour_log_prob: vec![f64::NAN; self.instances.len()],
+            costs,
+            targets: Vec::new(),
+        };
+        (t, have)
+    }
+
+    /// Of the instances, the share with a target, and the targets' mean gain
+    /// over their instance's shortest rollout, (best - target) / best; `None`
+    /// without targets.
+    pub fn target_stats(&self) -> Option<(f64, f64)> {
+        let p = self.per_instance;
+        let gains: Vec<f64> = self
+            .targets
+            .iter()
+            .enumerate()
+            .filter_map(|(k, t)| {
+                let t = t.as_ref()?;
+                let best = self.costs[k * p..(k + 1) * p]
+                    .iter()
+                    .copied()
+                    .fold(f64::INFINITY, f64::min);
+                Some((best - t.cost) / best)
+            })
+            .collect();
+        (!gains.is_empty()).then(|| {
+            (
+                gains.len() as f64 / self.instances.len() as f64,
+                gains.iter().sum::<f64>() / gains.len() as f64,
+            )
+        })
     }
 }
 

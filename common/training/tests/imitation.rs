@@ -35,6 +35,7 @@ fn best_x8<'a>(policy: &policy::Policy, instances: &[&'a Instance], how: Decode)
         actions: best.iter().map(|r| r.actions.clone()).collect(),
         behaviour_log_prob: best.iter().map(|r| r.log_prob).collect(),
         costs: best.iter().map(|r| r.cost).collect(),
+        targets: Vec::new(),
     }
 }
 

@@ -42,6 +42,7 @@ fn batch(run: &str) -> v1::TrajectoryBatch {
             .flat_map(|i| std::iter::repeat_n(problem::tour_cost(i, &tour), 10))
             .collect(),
         instances,
+        targets: Vec::new(),
     };
     batch_to_wire(&b, run, 0, 0.5)
 }
@@ -89,6 +90,7 @@ fn main() {
             nonce: 0,
             symmetries: 1,
             instances_per_step: 64,
+            ..Default::default()
         };
         let (hub, inbox) = Hub::new(config, w.clone(), 0, 4);
         let stop = Arc::new(AtomicBool::new(false));

@@ -131,6 +131,40 @@ pub fn validate(batch: &ActorBatch, n_pairs: usize, per_instance: usize) -> Resu
             ));
         }
     }
+    validate_targets(batch)
+}
+
+/// The imitation targets, when a batch has any: one slot per instance, each
+/// target a feasible tour of its instance with its true cost.
+fn validate_targets(batch: &ActorBatch) -> Result<(), Rejection> {
+    if batch.targets.is_empty() {
+        return Ok(());
+    }
+    if batch.targets.len() != batch.instances.len() {
+        return Err(reject(
+            RejectReason::WrongSize,
+            format!(
+                "targets has {} entries, expected none or one per instance ({})",
+                batch.targets.len(),
+                batch.instances.len()
+            ),
+        ));
+    }
+    for (k, (t, inst)) in batch.targets.iter().zip(&batch.instances).enumerate() {
+        let Some(t) = t else { continue };
+        if !t.cost.is_finite() {
+            return Err(reject(RejectReason::NonFinite, format!("target {k}: cost {}", t.cost)));
+        }
+        check_tour(inst, &t.tour)
+            .map_err(|e: TourError| reject(RejectReason::InfeasibleTour, format!("target {k}: {e}")))?;
+        let real = tour_cost(inst, &t.tour);
+        if (real - t.cost).abs() > 1e-6 * real.max(1.0) {
+            return Err(reject(
+                RejectReason::WrongCost,
+                format!("target {k}: claims {}, the tour is {real}", t.cost),
+            ));
+        }
+    }
     Ok(())
 }
 
@@ -360,5 +394,10 @@ fn split_off(b: &mut ActorBatch, keep: usize) -> ActorBatch {
         actions: b.actions.split_off(rows),
         behaviour_log_prob: b.behaviour_log_prob.split_off(rows),
         costs: b.costs.split_off(rows),
+        targets: if b.targets.is_empty() {
+            Vec::new()
+        } else {
+            b.targets.split_off(keep)
+        },
     }
 }

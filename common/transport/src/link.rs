@@ -109,6 +109,12 @@ impl Link {
                 c.symmetries, c.instances_per_batch
             ));
         }
+        if !(0.0..=1.0).contains(&c.heuristic_share) {
+            return Err(format!(
+                "run config: heuristic_share {} (a share between 0 and 1)",
+                c.heuristic_share
+            ));
+        }
         let mut s = self.state.lock().expect("link lock");
         if s.config.as_ref().is_some_and(|(old, ..)| old.session != c.session) {
             // Weights of another learner belong to another model.
@@ -483,5 +489,25 @@ mod tests {
         for good in [0, 1, 4, 8] {
             link.set_config(config(good)).unwrap();
         }
+    }
+
+    #[test]
+    fn a_config_with_a_heuristic_share_outside_0_to_1_is_refused() {
+        let (link, _rx) = Link::new(Backend::Flex, 1);
+        let config = |heuristic_share| v1::RunConfig {
+            problem: "pdp10-cluster".into(),
+            model: Some(model_to_wire(&tiny())),
+            instances_per_batch: 8,
+            session: 1,
+            make_targets: true,
+            heuristic_share,
+            ..Default::default()
+        };
+        for bad in [-0.1, 1.5, f64::NAN] {
+            let e = link.set_config(config(bad)).unwrap_err();
+            assert!(e.contains("heuristic_share"), "{e}");
+        }
+        assert_eq!(link.config(), None, "a refused config is not adopted");
+        link.set_config(config(0.25)).unwrap();
     }
 }

@@ -6,6 +6,7 @@ use crate::intake::{RejectReason, Rejection};
 use policy::sampling::ActorBatch;
 use policy::{InputFeatures, Mixture, Norm, PolicyConfig, PomoStart, Variant};
 use problem::instance::{Instance, InstanceError, Route};
+use problem::solver::Solution;
 use proto::v1;
 
 /// A peer speaking another protocol version, or about another run.
@@ -77,6 +78,16 @@ pub fn batch_from_wire(m: &v1::TrajectoryBatch) -> Result<ActorBatch, Rejection>
             .collect(),
         behaviour_log_prob: m.rollouts.iter().map(|r| r.behaviour_log_prob).collect(),
         costs: m.rollouts.iter().map(|r| r.cost).collect(),
+        targets: m
+            .targets
+            .iter()
+            .map(|t| {
+                (!t.actions.is_empty()).then(|| Solution {
+                    tour: t.actions.iter().map(|&a| a as usize).collect(),
+                    cost: t.cost,
+                })
+            })
+            .collect(),
     })
 }
 
@@ -107,6 +118,17 @@ pub fn batch_to_wire(b: &ActorBatch, run: &str, sequence: u64, mean_p_stay: f64)
             })
             .collect(),
         mean_p_stay,
+        targets: b
+            .targets
+            .iter()
+            .map(|t| match t {
+                Some(t) => v1::Target {
+                    actions: t.tour.iter().map(|&a| a as u32).collect(),
+                    cost: t.cost,
+                },
+                None => v1::Target::default(),
+            })
+            .collect(),
     }
 }
 
@@ -176,6 +198,13 @@ mod tests {
             actions: vec![vec![1, 2, 3, 4, 5, 6], vec![1, 4, 2, 5, 3, 6]],
             behaviour_log_prob: vec![-1.0, -2.0],
             costs: vec![1.0, 2.0],
+            targets: vec![
+                None,
+                Some(Solution {
+                    tour: vec![1, 2, 4, 3, 5, 6],
+                    cost: 1.5,
+                }),
+            ],
         };
         let bytes = batch_to_wire(&b, "run", 9, 0.5).encode_to_vec();
         let back = batch_from_wire(&v1::TrajectoryBatch::decode(&bytes[..]).unwrap()).unwrap();

@@ -14,7 +14,8 @@ mod mutate;
 use mutate::{apply, cases, edits};
 
 /// A valid pdp4 batch of two instances, two rollouts each, its tours
-/// visiting the pickups then the deliveries, with their true costs.
+/// visiting the pickups then the deliveries, with their true costs, and a
+/// target per instance.
 fn valid_batch() -> v1::TrajectoryBatch {
     let coords = |s: f32| {
         vec![
@@ -46,13 +47,25 @@ fn valid_batch() -> v1::TrajectoryBatch {
         })
         .collect();
     let tour: Vec<u32> = (1..=8).collect();
+    let cost_of = |i: &v1::Instance| {
+        let xy: Vec<[f32; 2]> = i.coords.chunks(2).map(|c| [c[0], c[1]]).collect();
+        let inst = problem::Instance::new(&i.name, xy[0], &xy[1..5], &xy[5..]).unwrap();
+        let t: Vec<usize> = tour.iter().map(|&v| v as usize).collect();
+        problem::tour_cost(&inst, &t)
+    };
+    // Each instance's imitation target: its rollouts' tour, so the
+    // mutations reach the targets' decoding and checks too.
+    let targets = instances
+        .iter()
+        .map(|i| v1::Target {
+            actions: tour.clone(),
+            cost: cost_of(i),
+        })
+        .collect();
     let rollouts = instances
         .iter()
         .flat_map(|i| {
-            let xy: Vec<[f32; 2]> = i.coords.chunks(2).map(|c| [c[0], c[1]]).collect();
-            let inst = problem::Instance::new(&i.name, xy[0], &xy[1..5], &xy[5..]).unwrap();
-            let t: Vec<usize> = tour.iter().map(|&v| v as usize).collect();
-            let cost = problem::tour_cost(&inst, &t);
+            let cost = cost_of(i);
             let tour = tour.clone();
             (0..2).map(move |_| v1::Rollout {
                 actions: tour.clone(),
@@ -69,6 +82,7 @@ fn valid_batch() -> v1::TrajectoryBatch {
         rollouts_per_instance: 2,
         instances,
         rollouts,
+        targets,
         ..Default::default()
     }
 }

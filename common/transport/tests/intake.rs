@@ -22,6 +22,7 @@ fn honest(actor: u32, version: u64, instances: usize, seed: u64) -> ActorBatch {
         actions: Vec::new(),
         behaviour_log_prob: Vec::new(),
         costs: Vec::new(),
+        targets: Vec::new(),
     };
     for inst in &insts {
         let tour = nearest_neighbour(inst);
@@ -77,6 +78,49 @@ fn honest_batches_pass_and_each_kind_of_bad_one_is_named() {
     let mut b = good;
     b.costs[1] *= 0.9; // claims a shorter tour than it is
     assert_eq!(reason(&b), RejectReason::WrongCost);
+}
+
+#[test]
+fn imitation_targets_are_checked_like_rollouts_and_named_as_targets() {
+    let mut good = honest(1, 0, 3, 2);
+    good.make_targets(0.0);
+    assert_eq!(
+        validate(&good, N, P),
+        Ok(()),
+        "targets made by the actor's solvers pass"
+    );
+    let mut none_for_one = good.clone();
+    none_for_one.targets[1] = None;
+    assert_eq!(
+        validate(&none_for_one, N, P),
+        Ok(()),
+        "an instance may go without a target"
+    );
+    let named = |b: &ActorBatch, want: RejectReason| {
+        let r = validate(b, N, P).expect_err("must be refused");
+        assert_eq!(r.reason, want, "{r}");
+        assert!(r.detail.contains("target"), "{r}");
+    };
+    let mut b = good.clone();
+    b.targets.pop();
+    named(&b, RejectReason::WrongSize);
+    let mut b = good.clone();
+    let t = b.targets[2].as_mut().unwrap();
+    let (pi, di) = (
+        t.tour.iter().position(|&v| v == 2).unwrap(),
+        t.tour.iter().position(|&v| v == 2 + N).unwrap(),
+    );
+    t.tour.swap(pi, di);
+    named(&b, RejectReason::InfeasibleTour);
+    let mut b = good.clone();
+    b.targets[0].as_mut().unwrap().tour.truncate(N);
+    named(&b, RejectReason::InfeasibleTour);
+    let mut b = good.clone();
+    b.targets[0].as_mut().unwrap().cost *= 0.5; // claims a better target than it is
+    named(&b, RejectReason::WrongCost);
+    let mut b = good;
+    b.targets[1].as_mut().unwrap().cost = f64::NAN;
+    named(&b, RejectReason::NonFinite);
 }
 
 /// An honest batch of an open-route class: the tours priced without the way back.

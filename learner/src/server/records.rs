@@ -92,6 +92,9 @@ impl StepRecord {
             waited_seconds: self.waited_s,
             rejected_by_reason: self.rejected_by_reason.clone().into_iter().collect(),
             refused_messages: self.refused_messages.clone().into_iter().collect(),
+            imitation_loss: self.stats.imitation_loss.unwrap_or(f64::NAN),
+            target_share: self.stats.target_share.unwrap_or(f64::NAN),
+            target_gain: self.stats.target_gain.unwrap_or(f64::NAN),
         }
     }
 }
@@ -118,8 +121,12 @@ impl Progress {
     }
 
     pub(super) fn line(&self, r: &StepRecord, val: Option<f64>) -> String {
+        let targets = match (r.stats.target_share, r.stats.target_gain) {
+            (Some(share), Some(gain)) => format!(" | targets {:.0}% gain {:.2}%", 100.0 * share, 100.0 * gain),
+            _ => String::new(),
+        };
         format!(
-            "step {} | {:.1} inst/s | cost {:.4} best {:.4} | val {} | actors {} | staleness {:.2} | rejected {} | stale {}",
+            "step {} | {:.1} inst/s | cost {:.4} best {:.4}{targets} | val {} | actors {} | staleness {:.2} | rejected {} | stale {}",
             r.stats.step,
             r.instances_per_s,
             r.stats.mean_cost,

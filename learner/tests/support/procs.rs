@@ -265,6 +265,7 @@ pub fn batch(run: &str, count: usize) -> (Vec<problem::Instance>, proto::v1::Tra
             .collect(),
         rollouts,
         mean_p_stay: 0.5,
+        targets: Vec::new(),
     };
     (insts, msg)
 }

@@ -5,14 +5,17 @@
 //! * [`nearest_neighbour`]: the data README's "greedy" construction.
 //! * [`heuristic`]: cheapest feasible pair insertion, then precedence-preserving
 //!   local search until no move improves; any size.
+//! * [`make_target`]: a rollout improved by them, for self-imitation.
 
 mod exact;
 mod heuristic;
 mod local_search;
+mod target;
 
 pub use exact::{ExactError, ExactSolver, dp_memory_bytes};
 pub use heuristic::{HeuristicSolver, cheapest_insertion, nearest_neighbour};
 pub use local_search::local_search;
+pub use target::{TargetMaker, heuristic_turn, make_target};
 
 /// A feasible tour (depot excluded) and its route's cost.
 #[derive(Clone, Debug, PartialEq)]

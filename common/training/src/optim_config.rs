@@ -1,0 +1,338 @@
+//! The learner's optimisation settings (`[optim]` of a run's config):
+//! Adam's rate and schedule, the baseline's groups, and self-imitation's
+//! weights and where its targets come from.
+
+use serde::{Deserialize, Serialize};
+
+/// Optimisation settings of the learner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OptimConfig {
+    /// Adam learning rate (paper: 1e-4), before any milestone.
+    pub lr: f64,
+    /// Learner steps at which the rate is multiplied by `lr_gamma` (POMO's
+    /// step schedule, `MultiStepLR`): the update from step s uses
+    /// `lr * lr_gamma^k`, k the number of milestones <= s. Empty: constant.
+    /// The rate follows from the step alone, so a resumed run continues the
+    /// schedule where it stopped.
+    pub lr_milestones: Vec<u64>,
+    /// The factor applied at each milestone (POMO: 0.1).
+    pub lr_gamma: f64,
+    /// Clip the global gradient norm to this value (off by default).
+    pub grad_clip_norm: Option<f32>,
+    /// Weight trajectories from older weights by min(1, pi/mu) (detached).
+    pub importance_weight: bool,
+    /// The teacher-forced pass runs on chunks of instances whose queries x
+    /// nodes (P x T x N per instance, P counting self-imitation's targets)
+    /// stay under this many elements, gradients accumulated: it bounds the
+    /// learner's memory (about 320 bytes per element were measured with the
+    /// default model). Chunks also hold at most 32 instances (larger ones
+    /// were slower), and one runs on each of rayon's threads at a time, so up
+    /// to that many are in memory.
+    pub chunk_elements: usize,
+    /// Train each instance in this many of the unit square's eight symmetries
+    /// (1: as drawn), all their rollouts sharing one baseline: Sym-NCO's
+    /// symmetric baseline (Kim et al. 2022). A batch's instances then come in
+    /// groups of this many, an instance and its copies, and the baseline is
+    /// the mean over the group's `symmetries x n` rollouts instead of the
+    /// instance's n. Every copy has the same optimum, so a copy whose
+    /// rollouts are all worse than its group's is pushed off them even when
+    /// its n starts agree with each other (where POMO's baseline gives them
+    /// no signal). Only symmetries that keep the generator's distribution
+    /// make sense ([`problem::Distribution::symmetries_kept`]).
+    pub symmetries: usize,
+    /// The advantage of each baseline group's best rollout (its leader) is
+    /// multiplied by this (1: POMO as published): Leader Reward (Wang et al.
+    /// 2024). Every figure this project is judged by is a best-of-many one
+    /// (multi-start greedy, sampling, x8), which the mean reward POMO
+    /// maximises does not favour; the leader's advantage is never negative,
+    /// so a larger weight pushes harder towards each instance's best tour.
+    pub leader_weight: f64,
+    /// Weight of a self-imitation term (0: off): the loss adds this times
+    /// -mean log pi(tour*), tour* being each instance's shortest tour over
+    /// multi-start greedy in all eight symmetries (x8), decoded by the
+    /// current weights. The policy is not equivariant, so the eight views
+    /// act as an ensemble that finds tours the instance's own view does not
+    /// sample (pdp10-cluster: greedy x8 0.057 % where 1280 samples of the
+    /// drawn view get 0.688 %); this distils them into that view. It costs
+    /// an x8 greedy decode of every instance in every step.
+    pub self_imitation: f64,
+    /// With [`OptimConfig::self_imitation`] on, tour* is also searched among
+    /// this many sampled tours in each of the eight views (0: greedy only).
+    /// Once the drawn view's own samples beat its x8 greedy tours
+    /// (pdp10-uniform: sample:1280 0.78 %, x8 greedy 1.63 %), greedy targets
+    /// teach it nothing better than it has; sampled ones still can. It costs
+    /// 8 x this many more decoded tours per instance and step.
+    pub imitation_samples: usize,
+    /// With [`OptimConfig::self_imitation`] on, improve each target with the
+    /// heuristic solver's precedence-preserving local search
+    /// ([`problem::solver::local_search`]) before it is imitated. The policy's
+    /// best tours are often a few moves from far better ones (pdp10-uniform
+    /// at step 17235: x8 and 16-sample targets 0.66 % above the heuristic
+    /// solver's tours, 0.03 % after local search; pdp20-uniform 2.6 -> 0.8 %),
+    /// so the term teaches what the policy could not find by itself. The
+    /// policy still proposes every tour (an improvement operator, as a search
+    /// in AlphaZero's policy iteration); the search costs about 1 ms per
+    /// instance at pdp20, against the eight views' decoding.
+    pub imitation_search: bool,
+    /// Weight of a second self-imitation term (0: off): -mean log pi over
+    /// one target per pickup start, for each start the shortest of the same
+    /// decoded tours that begins there (each improved by the search with
+    /// [`OptimConfig::imitation_search`]). Multi-start greedy is the best of
+    /// every start's argmax path, and [`OptimConfig::self_imitation`]'s one
+    /// target per instance teaches only the path of one start
+    /// (pdp20-uniform at step 19632: greedy 6.10 % where sample:1280 reaches
+    /// 1.42 %). Either weight, or both, may be on; the targets' decoding is
+    /// shared, this term costs n times their teacher-forced pass and search.
+    pub imitation_starts: f64,
+    /// Who makes [`OptimConfig::self_imitation`]'s targets. `learner`: it
+    /// decodes every instance in the eight views itself (with
+    /// `imitation_samples`, `imitation_search` and `imitation_starts` as
+    /// above), on the learner's cores. `actors`: each actor takes every
+    /// instance's shortest rollout, improves it by local search (and, for
+    /// `imitation_heuristic` of them, by the heuristic solver) and sends the
+    /// tour with its rollouts, so target making grows with the actor hosts
+    /// and the learner only teacher-forces them.
+    pub imitation_targets: ImitationTargets,
+    /// With `imitation_targets = "actors"`: the share (0 to 1) of each
+    /// batch's instances whose target is also solved by the heuristic
+    /// solver, the shorter tour kept (0: local search only). The heuristic
+    /// costs the actor far more per instance than the search.
+    pub imitation_heuristic: f64,
+}
+
+/// Where self-imitation's targets are made.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImitationTargets {
+    /// The learner decodes them (greedy, or sampled, in all eight views).
+    #[default]
+    Learner,
+    /// The actors make them from their own rollouts with the solvers.
+    Actors,
+}
+
+impl ImitationTargets {
+    pub fn name(self) -> &'static str {
+        match self {
+            ImitationTargets::Learner => "learner",
+            ImitationTargets::Actors => "actors",
+        }
+    }
+}
+
+impl std::fmt::Display for ImitationTargets {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for ImitationTargets {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "learner" => Ok(ImitationTargets::Learner),
+            "actors" => Ok(ImitationTargets::Actors),
+            _ => Err(format!("`{s}`: expected learner or actors")),
+        }
+    }
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        OptimConfig {
+            lr: 1e-4,
+            lr_milestones: Vec::new(),
+            lr_gamma: 0.1,
+            grad_clip_norm: None,
+            importance_weight: true,
+            chunk_elements: 1_000_000,
+            symmetries: 1,
+            leader_weight: 1.0,
+            self_imitation: 0.0,
+            imitation_samples: 0,
+            imitation_search: false,
+            imitation_starts: 0.0,
+            imitation_targets: ImitationTargets::Learner,
+            imitation_heuristic: 0.0,
+        }
+    }
+}
+
+impl OptimConfig {
+    /// The learning rate of the update that starts at learner step `step`.
+    pub fn lr_at(&self, step: u64) -> f64 {
+        let passed = self.lr_milestones.iter().filter(|&&m| m <= step).count();
+        self.lr * self.lr_gamma.powi(passed as i32)
+    }
+
+    /// Refuses a schedule that cannot train, naming the field.
+    pub fn check(&self) -> Result<(), String> {
+        if self.lr <= 0.0 || !self.lr.is_finite() {
+            return Err(format!("optim.lr must be a positive number, not {}", self.lr));
+        }
+        if self.lr_gamma <= 0.0 || !self.lr_gamma.is_finite() {
+            return Err(format!(
+                "optim.lr_gamma must be a positive number, not {}",
+                self.lr_gamma
+            ));
+        }
+        if !(1..=8).contains(&self.symmetries) {
+            return Err(format!(
+                "optim.symmetries must be between 1 (none) and 8 (all of the unit square's), not {}",
+                self.symmetries
+            ));
+        }
+        if !(self.leader_weight >= 1.0 && self.leader_weight.is_finite()) {
+            return Err(format!(
+                "optim.leader_weight must be a number >= 1 (1: plain POMO), not {}",
+                self.leader_weight
+            ));
+        }
+        if !(self.self_imitation >= 0.0 && self.self_imitation.is_finite()) {
+            return Err(format!(
+                "optim.self_imitation must be a number >= 0 (0: off), not {}",
+                self.self_imitation
+            ));
+        }
+        if !(self.imitation_starts >= 0.0 && self.imitation_starts.is_finite()) {
+            return Err(format!(
+                "optim.imitation_starts must be a number >= 0 (0: off), not {}",
+                self.imitation_starts
+            ));
+        }
+        let imitating = self.self_imitation > 0.0 || self.imitation_starts > 0.0;
+        if self.imitation_samples > 0 && !imitating {
+            return Err(format!(
+                "optim.imitation_samples = {} needs optim.self_imitation or optim.imitation_starts > 0 \
+                 (it chooses their targets)",
+                self.imitation_samples
+            ));
+        }
+        if self.imitation_search && !imitating {
+            return Err(
+                "optim.imitation_search = true needs optim.self_imitation or optim.imitation_starts > 0 \
+                 (it improves their targets)"
+                    .into(),
+            );
+        }
+        if self.imitation_targets == ImitationTargets::Actors {
+            if self.self_imitation == 0.0 {
+                return Err("optim.imitation_targets = \"actors\" needs optim.self_imitation > 0 \
+                            (the weight of the term that imitates them)"
+                    .into());
+            }
+            for (field, on) in [
+                ("imitation_samples", self.imitation_samples > 0),
+                ("imitation_search", self.imitation_search),
+                ("imitation_starts", self.imitation_starts > 0.0),
+            ] {
+                if on {
+                    return Err(format!(
+                        "optim.{field} shapes the learner's own targets; with optim.imitation_targets = \"actors\" \
+                         the actors make them (always searched): remove optim.{field}"
+                    ));
+                }
+            }
+        }
+        if !(0.0..=1.0).contains(&self.imitation_heuristic) {
+            return Err(format!(
+                "optim.imitation_heuristic must be a share between 0 and 1, not {}",
+                self.imitation_heuristic
+            ));
+        }
+        if self.imitation_heuristic > 0.0 && self.imitation_targets != ImitationTargets::Actors {
+            return Err("optim.imitation_heuristic needs optim.imitation_targets = \"actors\" \
+                        (the actors run the heuristic)"
+                .into());
+        }
+        if self.lr_milestones.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(format!(
+                "optim.lr_milestones must be increasing steps, not {:?}",
+                self.lr_milestones
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check(c: OptimConfig) -> Result<(), String> {
+        c.check()
+    }
+
+    #[test]
+    fn the_actors_targets_need_a_weight_and_refuse_the_learners_own_options() {
+        let actors = OptimConfig {
+            self_imitation: 0.1,
+            imitation_targets: ImitationTargets::Actors,
+            ..OptimConfig::default()
+        };
+        assert_eq!(check(actors.clone()), Ok(()));
+        let e = check(OptimConfig {
+            self_imitation: 0.0,
+            ..actors.clone()
+        })
+        .unwrap_err();
+        assert!(e.contains("needs optim.self_imitation > 0"), "{e}");
+        for (field, c) in [
+            (
+                "imitation_samples",
+                OptimConfig {
+                    imitation_samples: 4,
+                    ..actors.clone()
+                },
+            ),
+            (
+                "imitation_search",
+                OptimConfig {
+                    imitation_search: true,
+                    ..actors.clone()
+                },
+            ),
+            (
+                "imitation_starts",
+                OptimConfig {
+                    imitation_starts: 1.0,
+                    ..actors.clone()
+                },
+            ),
+        ] {
+            let e = check(c).unwrap_err();
+            assert!(e.contains(&format!("remove optim.{field}")), "{e}");
+        }
+        for bad in [-0.5, 1.5, f64::NAN] {
+            let e = check(OptimConfig {
+                imitation_heuristic: bad,
+                ..actors.clone()
+            })
+            .unwrap_err();
+            assert!(e.contains("optim.imitation_heuristic must be a share"), "{e}");
+        }
+        let e = check(OptimConfig {
+            self_imitation: 0.1,
+            imitation_heuristic: 0.5,
+            ..OptimConfig::default()
+        })
+        .unwrap_err();
+        assert!(e.contains("needs optim.imitation_targets = \"actors\""), "{e}");
+    }
+
+    #[test]
+    fn the_targets_source_reads_from_toml_and_flags_by_name() {
+        let c: OptimConfig = toml_like("actors");
+        assert_eq!(c.imitation_targets, ImitationTargets::Actors);
+        assert_eq!("learner".parse::<ImitationTargets>(), Ok(ImitationTargets::Learner));
+        let e = "solver".parse::<ImitationTargets>().unwrap_err();
+        assert!(e.contains("expected learner or actors"), "{e}");
+    }
+
+    /// `[optim]` with `imitation_targets = who`, through serde as the config file is read.
+    fn toml_like(who: &str) -> OptimConfig {
+        serde_json::from_value(serde_json::json!({ "imitation_targets": who, "self_imitation": 0.1 })).unwrap()
+    }
+}
