@@ -15,7 +15,7 @@ use crate::rollout::{Decode, rollout};
 use problem::Instance;
 use problem::generator::{Generator, ProblemClass};
 use problem::rng::Pcg64;
-use problem::solver::{Solution, TargetMaker, heuristic_turn, make_target};
+use problem::solver::{Solution, batch_targets};
 use problem::symmetry::symmetric_copies;
 
 /// A batch of POMO trajectories from one actor worker.
@@ -43,26 +43,19 @@ impl ActorBatch {
         self.actions.len()
     }
 
-    /// Gives every instance its imitation target ([`make_target`]): its
-    /// shortest rollout improved by local search and, for `heuristic_share`
-    /// of the instances ([`heuristic_turn`]), the heuristic solver's tour
-    /// where that is shorter.
+    /// Gives every instance its imitation target
+    /// ([`problem::solver::make_target`]): its shortest rollout improved by
+    /// local search and, for `heuristic_share` of the instances, the
+    /// heuristic solver's tour where that is shorter.
     pub fn make_targets(&mut self, heuristic_share: f64) {
-        let p = self.per_instance;
-        self.targets = self
-            .instances
-            .iter()
-            .enumerate()
-            .map(|(k, inst)| {
-                let rows = k * p..(k + 1) * p;
-                let maker = if heuristic_turn(k, heuristic_share) {
-                    TargetMaker::Heuristic
-                } else {
-                    TargetMaker::Search
-                };
-                Some(make_target(inst, &self.actions[rows.clone()], &self.costs[rows], maker))
-            })
-            .collect();
+        self.targets = batch_targets(
+            &self.instances,
+            &self.actions,
+            &self.costs,
+            self.per_instance,
+            heuristic_share,
+            0,
+        );
     }
 }
 

@@ -186,26 +186,14 @@ impl<'a> Trajectories<'a> {
     /// instances are a batch's from number `first` on (the heuristic's turns
     /// count from the batch's first instance).
     pub fn with_targets(mut self, heuristic_share: f64, first: usize) -> Self {
-        use problem::solver::{TargetMaker, heuristic_turn, make_target};
-        use rayon::prelude::*;
-        let p = self.per_instance;
-        self.targets = (0..self.instances.len())
-            .into_par_iter()
-            .map(|k| {
-                let maker = if heuristic_turn(first + k, heuristic_share) {
-                    TargetMaker::Heuristic
-                } else {
-                    TargetMaker::Search
-                };
-                let rows = k * p..(k + 1) * p;
-                Some(make_target(
-                    self.instances[k],
-                    &self.actions[rows.clone()],
-                    &self.costs[rows],
-                    maker,
-                ))
-            })
-            .collect();
+        self.targets = problem::solver::batch_targets(
+            self.instances.iter().copied(),
+            &self.actions,
+            &self.costs,
+            self.per_instance,
+            heuristic_share,
+            first,
+        );
         self
     }
 

@@ -15,7 +15,7 @@ mod target;
 pub use exact::{ExactError, ExactSolver, dp_memory_bytes};
 pub use heuristic::{HeuristicSolver, cheapest_insertion, nearest_neighbour};
 pub use local_search::local_search;
-pub use target::{TargetMaker, heuristic_turn, make_target};
+pub use target::{TargetMaker, batch_targets, make_target};
 
 /// A feasible tour (depot excluded) and its route's cost.
 #[derive(Clone, Debug, PartialEq)]

@@ -49,10 +49,37 @@ pub fn make_target(inst: &Instance, tours: &[Vec<usize>], costs: &[f64], maker: 
     }
 }
 
+/// The targets of a batch's instances from number `first` on, each from its
+/// `per_instance` rollouts (`tours` and `costs` row-major, instance by
+/// instance): [`make_target`], with the heuristic for `heuristic_share` of
+/// the batch (spread evenly, as `heuristic_turn` says).
+pub fn batch_targets<'a>(
+    instances: impl IntoIterator<Item = &'a Instance>,
+    tours: &[Vec<usize>],
+    costs: &[f64],
+    per_instance: usize,
+    heuristic_share: f64,
+    first: usize,
+) -> Vec<Option<Solution>> {
+    instances
+        .into_iter()
+        .enumerate()
+        .map(|(k, inst)| {
+            let rows = k * per_instance..(k + 1) * per_instance;
+            let maker = if heuristic_turn(first + k, heuristic_share) {
+                TargetMaker::Heuristic
+            } else {
+                TargetMaker::Search
+            };
+            Some(make_target(inst, &tours[rows.clone()], &costs[rows], maker))
+        })
+        .collect()
+}
+
 /// Whether instance `k` of a batch is one of the `share` (0 to 1) whose
 /// target the heuristic makes: spread evenly, `round(share * b)` of any `b`
 /// consecutive ones, so a batch's cost is known before it is rolled out.
-pub fn heuristic_turn(k: usize, share: f64) -> bool {
+fn heuristic_turn(k: usize, share: f64) -> bool {
     let share = share.clamp(0.0, 1.0);
     ((k + 1) as f64 * share).floor() > (k as f64 * share).floor()
 }
