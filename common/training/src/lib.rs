@@ -177,8 +177,14 @@ impl Learner {
     }
 
     /// [`Learner::loss_of`] and the self-imitation term's own value
-    /// (-mean log pi of its targets, before its weight), when it has one.
-    fn loss_parts(&self, model: &Policy, enc: &Encoded, traj: &Trajectories) -> (Tensor<1>, Tensor<2>, Option<f64>) {
+    /// (-mean log pi of its targets, before its weight) with the number of
+    /// targets it averages, when it has one.
+    fn loss_parts(
+        &self,
+        model: &Policy,
+        enc: &Encoded,
+        traj: &Trajectories,
+    ) -> (Tensor<1>, Tensor<2>, Option<(f64, usize)>) {
         let (b, p) = (traj.instances.len(), traj.per_instance);
         let log_pi = self.log_probs_of(model, enc, traj);
         let tensor = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, p]), &self.device);
@@ -214,7 +220,7 @@ impl Learner {
                 .div_scalar(count as f32)
                 .neg();
             let value = scalar(&nll);
-            return (loss + nll.mul_scalar(w_best), weight, Some(value));
+            return (loss + nll.mul_scalar(w_best), weight, Some((value, count)));
         }
         let per_start = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
         let search = self.config.imitation_search;
@@ -226,7 +232,7 @@ impl Learner {
                 best = best.improved_by_local_search();
             }
             let term = nll(&best);
-            value = Some(scalar(&term));
+            value = Some((scalar(&term), b));
             loss = loss + term.mul_scalar(w_best);
         }
         if w_starts > 0.0 {
@@ -247,13 +253,12 @@ impl Learner {
         let n = traj.instances[0].n_pairs();
         let b = traj.instances.len();
         let (mut g, parts) = self.chunked_gradients(b, traj.per_instance, n, |model, range| {
-            let share = range.len() as f64 / b as f64;
             let part = traj.slice(range);
             let enc = encode_as_given(model, &part.instances);
             let (loss, weight, imitation) = self.loss_parts(model, &enc, &part);
-            ((loss, weight), imitation.map(|v| v * share))
+            ((loss, weight), imitation)
         });
-        g.imitation = parts.into_iter().flatten().reduce(|a, b| a + b);
+        g.imitation = pooled_mean(parts);
         g
     }
 
@@ -393,6 +398,16 @@ fn chunk_ranges(
         .into_iter()
         .map(|r| r.start * g..r.end * g)
         .collect()
+}
+
+/// The mean over chunks' (mean, count) values, each weighted by its count;
+/// `None` if no chunk had one.
+fn pooled_mean(parts: impl IntoIterator<Item = Option<(f64, usize)>>) -> Option<f64> {
+    let (sum, count) = parts
+        .into_iter()
+        .flatten()
+        .fold((0.0, 0), |(s, n), (mean, c)| (s + mean * c as f64, n + c));
+    (count > 0).then(|| sum / count as f64)
 }
 
 /// [B * P] advantage factors: `leader` for the first shortest rollout of each

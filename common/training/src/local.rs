@@ -1,7 +1,7 @@
 //! Single-process training: the learner samples its own rollouts, and one
 //! encoder pass serves both them and the teacher-forced pass.
 
-use super::{ImitationTargets, Learner, StepStats, Trajectories, encode_as_given};
+use super::{ImitationTargets, Learner, StepStats, Trajectories, encode_as_given, pooled_mean};
 use policy::PomoStart;
 use policy::rollout::{
     Decode, RolloutBatch, decided_steps, decode_seeded, instance_seeds, rollout, rollouts_per_instance,
@@ -44,7 +44,7 @@ impl Learner {
         let b = instances.len();
         let actor_targets = self.config.imitation_targets == ImitationTargets::Actors;
         let (g, parts) = self.chunked_gradients(b, p, n, |model, range| {
-            let (share, first) = (range.len() as f64 / b as f64, range.start);
+            let first = range.start;
             let part = &instances[range.clone()];
             let enc = encode_as_given(model, part);
             let arrays = model.inference_arrays(&enc);
@@ -55,23 +55,20 @@ impl Learner {
                 traj = traj.with_targets(self.config.imitation_heuristic, first);
             }
             let (loss, weight, imitation) = self.loss_parts(model, &enc, &traj);
-            ((loss, weight), (batch, traj.targets, imitation.map(|v| v * share)))
+            ((loss, weight), (batch, traj.targets, imitation))
         });
-        let (mut batches, mut targets, mut imitation) = (Vec::new(), Vec::new(), None);
+        let (mut batches, mut targets, mut imitation) = (Vec::new(), Vec::new(), Vec::new());
         for (batch, t, i) in parts {
             batches.push(batch);
             targets.extend(t);
-            imitation = match (imitation, i) {
-                (Some(a), Some(b)) => Some(a + b),
-                (a, b) => a.or(b),
-            };
+            imitation.push(i);
         }
         let batch = RolloutBatch::concat(batches);
         let (loss, weight_sum, _) = self.apply(g);
         self.step += 1;
         let mut traj = Trajectories::from_rollouts(instances.to_vec(), &batch);
         traj.targets = targets;
-        let stats = self.stats(&traj, loss, weight_sum, imitation);
+        let stats = self.stats(&traj, loss, weight_sum, pooled_mean(imitation));
         (stats, batch)
     }
 }

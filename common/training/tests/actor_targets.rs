@@ -87,6 +87,9 @@ fn the_term_is_the_mean_log_likelihood_of_the_targets_over_the_instances_that_ha
     let mean3 = (per_row[0] + per_row[2] + per_row[3]) / 3.0;
     let (got, want) = (loss(&imitating, &partial), loss(&plain, &partial) + 0.5 * mean3);
     assert!(close(got, want), "{got} vs {want}");
+    // Reported as the mean over the three, whichever chunks they fell in.
+    let reported = imitating.gradients(&partial).imitation.unwrap();
+    assert!(close(reported, mean3), "{reported} vs {mean3}");
     assert_eq!(partial.target_stats().map(|s| s.0), Some(0.75));
 
     // No targets at all (an actor that sent none): plain POMO.
