@@ -120,18 +120,29 @@ pub fn validate(batch: &ActorBatch, n_pairs: usize, per_instance: usize) -> Resu
                 format!("trajectory {k}: log-prob {lp}, cost {cost}"),
             ));
         }
-        let inst = &batch.instances[k / per_instance];
-        check_tour(inst, tour)
-            .map_err(|e: TourError| reject(RejectReason::InfeasibleTour, format!("trajectory {k}: {e}")))?;
-        let real = tour_cost(inst, tour);
-        if (real - cost).abs() > 1e-6 * real.max(1.0) {
-            return Err(reject(
-                RejectReason::WrongCost,
-                format!("trajectory {k}: claims {cost}, the tour is {real}"),
-            ));
-        }
+        check_priced_tour(
+            &batch.instances[k / per_instance],
+            tour,
+            cost,
+            &format!("trajectory {k}"),
+        )?;
     }
     validate_targets(batch)
+}
+
+/// `tour` is a feasible tour of `inst` and `cost` its length recomputed
+/// here (relative tolerance 1e-6: the actor sums the same f64 edges);
+/// `what` names it in the rejection.
+fn check_priced_tour(inst: &problem::Instance, tour: &[usize], cost: f64, what: &str) -> Result<(), Rejection> {
+    check_tour(inst, tour).map_err(|e: TourError| reject(RejectReason::InfeasibleTour, format!("{what}: {e}")))?;
+    let real = tour_cost(inst, tour);
+    if (real - cost).abs() > 1e-6 * real.max(1.0) {
+        return Err(reject(
+            RejectReason::WrongCost,
+            format!("{what}: claims {cost}, the tour is {real}"),
+        ));
+    }
+    Ok(())
 }
 
 /// The imitation targets, when a batch has any: one slot per instance, each
@@ -155,15 +166,7 @@ fn validate_targets(batch: &ActorBatch) -> Result<(), Rejection> {
         if !t.cost.is_finite() {
             return Err(reject(RejectReason::NonFinite, format!("target {k}: cost {}", t.cost)));
         }
-        check_tour(inst, &t.tour)
-            .map_err(|e: TourError| reject(RejectReason::InfeasibleTour, format!("target {k}: {e}")))?;
-        let real = tour_cost(inst, &t.tour);
-        if (real - t.cost).abs() > 1e-6 * real.max(1.0) {
-            return Err(reject(
-                RejectReason::WrongCost,
-                format!("target {k}: claims {}, the tour is {real}", t.cost),
-            ));
-        }
+        check_priced_tour(inst, &t.tour, t.cost, &format!("target {k}"))?;
     }
     Ok(())
 }
