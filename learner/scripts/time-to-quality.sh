@@ -8,7 +8,7 @@
 #   SECONDS_EACH=120 learner/scripts/time-to-quality.sh pdp10
 #   SKIP_REFERENCE=1 learner/scripts/time-to-quality.sh     # this project's run only
 #   GENERATOR=cluster SKIP_REFERENCE=1 learner/scripts/time-to-quality.sh   # pdp20-cluster
-#   LEARNER_ARGS="--self-imitation 0.5 --imitation-targets actors" SKIP_REFERENCE=1 learner/scripts/time-to-quality.sh
+#   LEARNER_ARGS="--self-imitation 0" SKIP_REFERENCE=1 learner/scripts/time-to-quality.sh   # plain POMO, no imitation
 #
 # Environment: LEARNER (a built learner; default the release build under
 # CARGO_TARGET_DIR or target/, with `actor` beside it), PY (a Python with torch;

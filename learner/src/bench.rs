@@ -13,8 +13,10 @@
 //! * `sample`: `--samples K` sampled tours per instance, as `learner eval
 //!   --decode sample:K` (no counterpart in the PyTorch script).
 //!
-//! Instances are uniform, as the reference's. The figure is the median over
-//! repeated runs after one warm-up.
+//! Instances are uniform, as the reference's; the loss is POMO's alone
+//! ([`OptimConfig::pomo`], the reference's algorithm), without the
+//! self-imitation term that training adds by default. The figure is the
+//! median over repeated runs after one warm-up.
 
 use anyhow::{Context, Result, bail};
 use policy::rollout::{Decode, rollout};
@@ -124,7 +126,7 @@ pub fn run(o: &BenchOptions) -> Result<BenchResult> {
     }
     let optim = OptimConfig {
         chunk_elements: o.chunk_elements,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let mut learner = Learner::new(&cfg, optim, 0, &device);
     let mut generator = Generator::new(class, 0);

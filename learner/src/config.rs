@@ -563,13 +563,13 @@ mod tests {
         std::fs::write(&path, "[optim]\nself_imitation = -1\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("optim.self_imitation must be a number >= 0"), "{e}");
-        std::fs::write(&path, "[optim]\nimitation_samples = 16\n").unwrap();
+        std::fs::write(&path, "[optim]\nself_imitation = 0\nimitation_samples = 16\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(
             e.contains("optim.imitation_samples = 16 needs optim.self_imitation or optim.imitation_starts > 0"),
             "{e}"
         );
-        std::fs::write(&path, "[optim]\nimitation_search = true\n").unwrap();
+        std::fs::write(&path, "[optim]\nself_imitation = 0\nimitation_search = true\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(
             e.contains("optim.imitation_search = true needs optim.self_imitation or optim.imitation_starts > 0"),

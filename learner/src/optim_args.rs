@@ -32,8 +32,8 @@ pub struct OptimArgs {
     #[arg(long, value_name = "W")]
     pub leader_weight: Option<f64>,
     /// Weight of the self-imitation term (see docs/training.md,
-    /// `optim.self_imitation`): also learn each instance's best x8 greedy
-    /// tour; 0 is off.
+    /// `optim.self_imitation`): also learn an improved tour of each instance,
+    /// made as --imitation-targets says; 0 is off (plain POMO).
     #[arg(long, value_name = "W")]
     pub self_imitation: Option<f64>,
     /// Also search the self-imitation targets among K sampled tours in each
@@ -50,10 +50,11 @@ pub struct OptimArgs {
     /// docs/training.md, `optim.imitation_starts`); 0 is off.
     #[arg(long, value_name = "W")]
     pub imitation_starts: Option<f64>,
-    /// Who makes the self-imitation targets: `learner` (it decodes each
-    /// instance in the eight views) or `actors` (each improves its own best
-    /// rollouts with the solvers and sends them with the rollouts, so target
-    /// making scales with the actor hosts). See docs/training.md,
+    /// Who makes the self-imitation targets: `actors` (each improves its own
+    /// best rollout of every instance by local search and sends it with the
+    /// rollouts, so target making scales with the actor hosts) or `learner`
+    /// (it decodes each instance in the eight views; what --imitation-samples,
+    /// --imitation-search and --imitation-starts shape). See docs/training.md,
     /// `optim.imitation_targets`.
     #[arg(long, value_name = "WHO")]
     pub imitation_targets: Option<training::ImitationTargets>,
@@ -108,6 +109,7 @@ pub fn as_flags(e: &str) -> String {
         .replace("optim.imitation_search = true", "--imitation-search")
         .replace("optim.imitation_starts", "--imitation-starts")
         .replace("optim.imitation_targets = \"actors\"", "--imitation-targets actors")
+        .replace("optim.imitation_targets = \"learner\"", "--imitation-targets learner")
         .replace("optim.imitation_heuristic", "--imitation-heuristic")
         .replace("optim.imitation_search", "--imitation-search")
         .replace("optim.imitation_samples", "--imitation-samples")

@@ -268,6 +268,25 @@ fn train_then_eval_with_the_model_solver() {
     assert_eq!(state["optim"]["leader_weight"].as_f64(), Some(2.5), "{state}");
     // A setting no flag gives keeps the checkpoint's (--symmetries 8 above).
     assert_eq!(state["optim"]["symmetries"].as_u64(), Some(8), "{state}");
+    // The learner's own target options beside the default actors' targets:
+    // refused, and the message names the flag that allows them.
+    let o = learner(&[
+        "train",
+        "--problem",
+        "pdp10-cluster",
+        "--steps",
+        "1",
+        "--imitation-search",
+        "--out",
+        p(&dir.path().join("search")),
+    ]);
+    assert!(
+        !o.status.success()
+            && text(&o).contains("--imitation-search shapes the learner's own targets")
+            && text(&o).contains("set --imitation-targets learner"),
+        "{}",
+        text(&o)
+    );
     let data = data_dir().join("pdp10-cluster-v.jsonl");
     let insts = problem::data::read_instances(&data).unwrap().items;
     for decode in [

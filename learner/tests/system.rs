@@ -343,7 +343,7 @@ fn the_actors_imitation_targets_are_the_single_process_trainers_and_are_reported
         self_imitation: 0.2,
         imitation_targets: ImitationTargets::Actors,
         imitation_heuristic: 0.25,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let system: Vec<f64> = m.iter().map(|r| f(r, "loss")).collect();
     assert_same_losses(&system, &single_process_losses(optim, 5));

@@ -62,7 +62,7 @@ fn rollouts_on_wgpu_are_feasible_and_teacher_forcing_gives_their_log_probs() {
     let Some(wgpu) = wgpu() else { return };
     for variant in [Variant::Caadrl, Variant::Heter] {
         let cfg = small(variant, Mixture::Restricted, PomoStart::Pickups);
-        let learner = Learner::new(&cfg, OptimConfig::default(), 11, &wgpu);
+        let learner = Learner::new(&cfg, OptimConfig::pomo(), 11, &wgpu);
         let policy = learner.inference_model();
         for how in [Decode::Greedy, Decode::Sample(5)] {
             let batch = rollout(&policy, &refs, &[0; 3], how, &mut Pcg64::seed(1));
@@ -126,7 +126,7 @@ fn a_learner_step_on_wgpu_gives_flex_loss_and_gradients() {
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
     let optim = OptimConfig {
         self_imitation: 0.1,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let flex = Learner::new(&cfg, optim.clone(), 2, &flex());
     let Some(wgpu) = wgpu() else { return };

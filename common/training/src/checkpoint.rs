@@ -125,7 +125,23 @@ struct CheckpointState {
     step: u64,
     seed: u64,
     policy: PolicyConfig,
+    #[serde(deserialize_with = "optim_as_trained")]
     optim: OptimConfig,
+}
+
+/// A checkpoint's `[optim]` as its run trained: a field that did not exist
+/// when the checkpoint was written means what the learner then did, not
+/// today's default (self-imitation was off, and the learner made its
+/// targets), so `learner train --resume` of an old run goes on as it was.
+fn optim_as_trained<'de, D: serde::Deserializer<'de>>(d: D) -> Result<OptimConfig, D::Error> {
+    let mut v = serde_json::Value::deserialize(d)?;
+    if let Some(fields) = v.as_object_mut() {
+        fields.entry("self_imitation").or_insert(serde_json::json!(0.0));
+        fields
+            .entry("imitation_targets")
+            .or_insert(serde_json::json!("learner"));
+    }
+    serde_json::from_value(v).map_err(serde::de::Error::custom)
 }
 
 fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {

@@ -1,7 +1,7 @@
 //! Single-process training: the learner samples its own rollouts, and one
 //! encoder pass serves both them and the teacher-forced pass.
 
-use super::{ImitationTargets, Learner, StepStats, Trajectories, encode_as_given, pooled_mean};
+use super::{Learner, StepStats, Trajectories, encode_as_given, pooled_mean};
 use policy::PomoStart;
 use policy::rollout::{
     Decode, RolloutBatch, decided_steps, decode_seeded, instance_seeds, rollout, rollouts_per_instance,
@@ -42,7 +42,7 @@ impl Learner {
         let seeds = instance_seeds(instances.len(), decode, rng);
         let p = rollouts_per_instance(n, decode);
         let b = instances.len();
-        let actor_targets = self.config.imitation_targets == ImitationTargets::Actors;
+        let actor_targets = self.config.actors_make_targets();
         let (g, parts) = self.chunked_gradients(b, p, n, |model, range| {
             let first = range.start;
             let part = &instances[range.clone()];

@@ -150,17 +150,35 @@ impl Default for OptimConfig {
             chunk_elements: 1_000_000,
             symmetries: 1,
             leader_weight: 1.0,
-            self_imitation: 0.0,
+            self_imitation: 0.5,
             imitation_samples: 0,
             imitation_search: false,
             imitation_starts: 0.0,
-            imitation_targets: ImitationTargets::Learner,
+            imitation_targets: ImitationTargets::Actors,
             imitation_heuristic: 0.0,
         }
     }
 }
 
 impl OptimConfig {
+    /// The paper's algorithm alone: POMO's shared-baseline REINFORCE without
+    /// this project's self-imitation term (which the default turns on), the
+    /// rest at the defaults. What `learner bench` measures against the PyTorch
+    /// reference, and the base of tests that check the loss against the paper.
+    pub fn pomo() -> Self {
+        OptimConfig {
+            self_imitation: 0.0,
+            imitation_targets: ImitationTargets::Learner,
+            ..OptimConfig::default()
+        }
+    }
+
+    /// Whether actors send imitation targets with their rollouts: the term
+    /// is on and they, not the learner, make its targets.
+    pub fn actors_make_targets(&self) -> bool {
+        self.imitation_targets == ImitationTargets::Actors && self.self_imitation > 0.0
+    }
+
     /// The learning rate of the update that starts at learner step `step`.
     pub fn lr_at(&self, step: u64) -> f64 {
         let passed = self.lr_milestones.iter().filter(|&&m| m <= step).count();
@@ -218,11 +236,6 @@ impl OptimConfig {
             );
         }
         if self.imitation_targets == ImitationTargets::Actors {
-            if self.self_imitation == 0.0 {
-                return Err("optim.imitation_targets = \"actors\" needs optim.self_imitation > 0 \
-                            (the weight of the term that imitates them)"
-                    .into());
-            }
             for (field, on) in [
                 ("imitation_samples", self.imitation_samples > 0),
                 ("imitation_search", self.imitation_search),
@@ -231,7 +244,8 @@ impl OptimConfig {
                 if on {
                     return Err(format!(
                         "optim.{field} shapes the learner's own targets; with optim.imitation_targets = \"actors\" \
-                         the actors make them (always searched): remove optim.{field}"
+                         (the default) the actors make them, always searched: set optim.imitation_targets = \"learner\" \
+                         to use it, or remove optim.{field}"
                     ));
                 }
             }
@@ -242,9 +256,9 @@ impl OptimConfig {
                 self.imitation_heuristic
             ));
         }
-        if self.imitation_heuristic > 0.0 && self.imitation_targets != ImitationTargets::Actors {
+        if self.imitation_heuristic > 0.0 && !self.actors_make_targets() {
             return Err("optim.imitation_heuristic needs optim.imitation_targets = \"actors\" \
-                        (the actors run the heuristic)"
+                        and optim.self_imitation > 0 (the actors run the heuristic for the term's targets)"
                 .into());
         }
         if self.lr_milestones.windows(2).any(|w| w[0] >= w[1]) {
@@ -266,19 +280,31 @@ mod tests {
     }
 
     #[test]
-    fn the_actors_targets_need_a_weight_and_refuse_the_learners_own_options() {
+    fn the_actors_targets_are_the_default_and_a_zero_weight_turns_them_off() {
+        let d = OptimConfig::default();
+        assert_eq!(check(d.clone()), Ok(()));
+        assert!(d.actors_make_targets(), "{d:?}");
+        let off = OptimConfig {
+            self_imitation: 0.0,
+            ..d.clone()
+        };
+        assert_eq!(check(off.clone()), Ok(()));
+        assert!(!off.actors_make_targets());
+        let learner = OptimConfig {
+            imitation_targets: ImitationTargets::Learner,
+            ..d
+        };
+        assert!(!learner.actors_make_targets());
+    }
+
+    #[test]
+    fn the_actors_targets_refuse_the_learners_own_options() {
         let actors = OptimConfig {
             self_imitation: 0.1,
             imitation_targets: ImitationTargets::Actors,
             ..OptimConfig::default()
         };
         assert_eq!(check(actors.clone()), Ok(()));
-        let e = check(OptimConfig {
-            self_imitation: 0.0,
-            ..actors.clone()
-        })
-        .unwrap_err();
-        assert!(e.contains("needs optim.self_imitation > 0"), "{e}");
         for (field, c) in [
             (
                 "imitation_samples",
@@ -302,8 +328,13 @@ mod tests {
                 },
             ),
         ] {
-            let e = check(c).unwrap_err();
+            let e = check(c.clone()).unwrap_err();
             assert!(e.contains(&format!("remove optim.{field}")), "{e}");
+            let learners = OptimConfig {
+                imitation_targets: ImitationTargets::Learner,
+                ..c
+            };
+            assert_eq!(check(learners), Ok(()), "{field} with the learner's targets");
         }
         for bad in [-0.5, 1.5, f64::NAN] {
             let e = check(OptimConfig {
@@ -313,13 +344,23 @@ mod tests {
             .unwrap_err();
             assert!(e.contains("optim.imitation_heuristic must be a share"), "{e}");
         }
-        let e = check(OptimConfig {
-            self_imitation: 0.1,
-            imitation_heuristic: 0.5,
-            ..OptimConfig::default()
-        })
-        .unwrap_err();
-        assert!(e.contains("needs optim.imitation_targets = \"actors\""), "{e}");
+        for no_actor_targets in [
+            OptimConfig {
+                imitation_targets: ImitationTargets::Learner,
+                ..actors.clone()
+            },
+            OptimConfig {
+                self_imitation: 0.0,
+                ..actors.clone()
+            },
+        ] {
+            let e = check(OptimConfig {
+                imitation_heuristic: 0.5,
+                ..no_actor_targets
+            })
+            .unwrap_err();
+            assert!(e.contains("needs optim.imitation_targets = \"actors\""), "{e}");
+        }
     }
 
     #[test]

@@ -16,7 +16,7 @@ fn from_actors(self_imitation: f64) -> OptimConfig {
     OptimConfig {
         self_imitation,
         imitation_targets: ImitationTargets::Actors,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     }
 }
 
@@ -39,7 +39,7 @@ fn the_term_is_the_mean_log_likelihood_of_the_targets_over_the_instances_that_ha
     let insts = instances(6, Distribution::Uniform, 41, 4);
     let refs: Vec<&Instance> = insts.iter().collect();
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let plain = Learner::new(&cfg, OptimConfig::default(), 4, &device());
+    let plain = Learner::new(&cfg, OptimConfig::pomo(), 4, &device());
     let imitating = Learner::new(&cfg, from_actors(0.5), 4, &device());
     let batch = rollout(
         &plain.inference_model(),
@@ -106,7 +106,7 @@ fn training_on_the_actors_targets_makes_them_likelier_than_plain_pomo_does() {
     let refs: Vec<&Instance> = insts.iter().collect();
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
     let optim = |o: OptimConfig| OptimConfig { lr: 1e-3, ..o };
-    let mut plain = Learner::new(&cfg, optim(OptimConfig::default()), 5, &device());
+    let mut plain = Learner::new(&cfg, optim(OptimConfig::pomo()), 5, &device());
     let mut imitating = Learner::new(&cfg, optim(from_actors(1.0)), 5, &device());
     let batch = rollout(
         &plain.inference_model(),
@@ -146,7 +146,7 @@ fn the_single_process_trainer_makes_and_reports_its_own_targets() {
             "{s:?}"
         );
     }
-    let mut plain = Learner::new(&cfg, OptimConfig::default(), 7, &device());
+    let mut plain = Learner::new(&cfg, OptimConfig::pomo(), 7, &device());
     train_single_process(&mut plain, class, 6, 1, |s| {
         assert_eq!(
             (s.target_share, s.target_gain, s.imitation_loss),

@@ -20,7 +20,7 @@ fn the_symmetric_baseline_is_the_mean_over_a_groups_copies() {
     let optim = |symmetries| OptimConfig {
         chunk_elements: 1,
         symmetries,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let pomo = Learner::new(&cfg, optim(1), 3, &device());
     let sym = Learner::new(&cfg, optim(g), 3, &device());
@@ -70,7 +70,7 @@ fn the_leader_weight_scales_only_each_instances_best_advantage() {
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
     let optim = |leader_weight| OptimConfig {
         leader_weight,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let (plain, leader) = (
         Learner::new(&cfg, optim(1.0), 4, &device()),

@@ -1,6 +1,7 @@
 //! Checkpoints: a learner round-trips through one exactly, an f16 export
-//! halves the weights and loads for inference, and a checkpoint that cannot
-//! be written leaves the previous one whole.
+//! halves the weights and loads for inference, a checkpoint that cannot be
+//! written leaves the previous one whole, and one written before a setting
+//! existed resumes as it trained.
 
 mod support;
 
@@ -12,14 +13,14 @@ use policy::{Mixture, PolicyConfig, PomoStart, Variant};
 use problem::rng::Pcg64;
 use problem::{Distribution, Instance, ProblemClass};
 use support::{device, instances, small};
-use training::{Learner, OptimConfig};
+use training::{ImitationTargets, Learner, OptimConfig};
 
 #[test]
 fn checkpoint_round_trip_gives_identical_outputs_and_state() {
     let insts = instances(5, Distribution::Cluster, 8, 4);
     let refs: Vec<&Instance> = insts.iter().collect();
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let mut learner = Learner::new(&cfg, OptimConfig::default(), 3, &device());
+    let mut learner = Learner::new(&cfg, OptimConfig::pomo(), 3, &device());
     // Two steps so the optimiser has moments to save.
     training::train_single_process(&mut learner, ProblemClass::new(5, Distribution::Cluster), 8, 2, |_| {});
     let dir = tempfile::tempdir().unwrap();
@@ -71,7 +72,7 @@ fn an_f16_export_halves_the_weights_and_loads_for_inference() {
     // The default size: in a small network the tensor names (the same in
     // both files) would weigh enough to hide whether the values halved.
     let cfg = PolicyConfig::default();
-    let learner = Learner::new(&cfg, OptimConfig::default(), 5, &device());
+    let learner = Learner::new(&cfg, OptimConfig::pomo(), 5, &device());
     let dir = tempfile::tempdir().unwrap();
     let (full, half) = (dir.path().join("full"), dir.path().join("half"));
     learner.save(&full).unwrap();
@@ -106,7 +107,7 @@ fn an_f16_export_halves_the_weights_and_loads_for_inference() {
 #[test]
 fn a_checkpoint_that_cannot_be_written_leaves_the_previous_one_whole() {
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let mut learner = Learner::new(&cfg, OptimConfig::default(), 2, &device());
+    let mut learner = Learner::new(&cfg, OptimConfig::pomo(), 2, &device());
     let class = ProblemClass::new(4, Distribution::Cluster);
     training::train_single_process(&mut learner, class, 4, 1, |_| {});
     let dir = tempfile::tempdir().unwrap();
@@ -127,4 +128,28 @@ fn a_checkpoint_that_cannot_be_written_leaves_the_previous_one_whole() {
         .collect();
     assert!(left.is_empty(), "temporary files left: {left:?}");
     assert_eq!(Learner::load(dir.path(), &device()).unwrap().step, 1);
+}
+
+#[test]
+fn a_checkpoint_from_before_the_imitation_settings_resumes_as_it_trained() {
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let dir = tempfile::tempdir().unwrap();
+    Learner::new(&cfg, OptimConfig::default(), 3, &device())
+        .save(dir.path())
+        .unwrap();
+    let path = dir.path().join("state.json");
+    let mut state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let optim = state["optim"].as_object_mut().unwrap();
+    assert_eq!(optim["imitation_targets"], "actors", "the default saved: {optim:?}");
+    // An older run: self-imitation on at 0.1, written before `imitation_targets` existed.
+    optim.remove("imitation_targets");
+    optim.insert("self_imitation".into(), serde_json::json!(0.1));
+    std::fs::write(&path, state.to_string()).unwrap();
+    let old = Learner::load(dir.path(), &device()).unwrap();
+    assert_eq!(old.config.imitation_targets, ImitationTargets::Learner);
+    assert_eq!(old.config.self_imitation, 0.1);
+    // Older still: no self-imitation field at all, so it was off.
+    state["optim"].as_object_mut().unwrap().remove("self_imitation");
+    std::fs::write(&path, state.to_string()).unwrap();
+    assert_eq!(Learner::load(dir.path(), &device()).unwrap().config.self_imitation, 0.0);
 }

@@ -51,7 +51,7 @@ fn self_imitation_adds_the_log_likelihood_of_the_best_x8_greedy_tour() {
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
     let optim = |self_imitation| OptimConfig {
         self_imitation,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let (plain, imitating) = (
         Learner::new(&cfg, optim(0.0), 4, &device()),
@@ -91,7 +91,7 @@ fn imitation_samples_add_the_eight_views_sampled_tours_to_the_targets() {
     let insts = instances(6, Distribution::Uniform, 31, 4);
     let refs: Vec<&Instance> = insts.iter().collect();
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let policy = Learner::new(&cfg, OptimConfig::default(), 4, &device()).inference_model();
+    let policy = Learner::new(&cfg, OptimConfig::pomo(), 4, &device()).inference_model();
     let greedy = Trajectories::imitation_targets(&policy, &refs, 0).shortest_per_instance();
     let sampled = best_x8(&policy, &refs, Decode::Sample(16));
     let both = Trajectories::imitation_targets(&policy, &refs, 16).shortest_per_instance();
@@ -119,7 +119,7 @@ fn imitation_search_teaches_the_targets_improved_by_local_search() {
     let optim = |imitation_search| OptimConfig {
         self_imitation: 0.5,
         imitation_search,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let (plain, searching) = (
         Learner::new(&cfg, optim(false), 4, &device()),
@@ -167,9 +167,9 @@ fn imitation_starts_teaches_every_starts_shortest_tour() {
         self_imitation,
         imitation_search: true,
         imitation_starts,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
-    let plain = Learner::new(&cfg, OptimConfig::default(), 4, &device());
+    let plain = Learner::new(&cfg, OptimConfig::pomo(), 4, &device());
     let (one, every, both) = (
         Learner::new(&cfg, optim(0.5, 0.0), 4, &device()),
         Learner::new(&cfg, optim(0.0, 0.25), 4, &device()),
@@ -233,7 +233,7 @@ fn per_start_targets_with_samples_keep_their_starts_and_never_lose_to_greedy() {
     let insts = instances(n, Distribution::Cluster, 43, 3);
     let refs: Vec<&Instance> = insts.iter().collect();
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let policy = Learner::new(&cfg, OptimConfig::default(), 4, &device()).inference_model();
+    let policy = Learner::new(&cfg, OptimConfig::pomo(), 4, &device()).inference_model();
     let greedy = Trajectories::imitation_targets(&policy, &refs, 0);
     let both = Trajectories::imitation_targets(&policy, &refs, 12);
     let mut improved = 0;

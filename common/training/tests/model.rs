@@ -71,7 +71,7 @@ fn teacher_forced_log_probs_equal_the_rollouts() {
         for mixture in [Mixture::Restricted, Mixture::Plain] {
             for start in [PomoStart::Pickups, PomoStart::Depot] {
                 let cfg = small(variant, mixture, start);
-                let learner = Learner::new(&cfg, OptimConfig::default(), 11, &device());
+                let learner = Learner::new(&cfg, OptimConfig::pomo(), 11, &device());
                 let mut rng = Pcg64::seed(1);
                 let batch = rollout(&learner.inference_model(), &refs, &[0; 3], Decode::Sample(7), &mut rng);
                 let traj = Trajectories::from_rollouts(refs.clone(), &batch);
@@ -188,7 +188,7 @@ fn gradients_are_finite_and_nonzero_for_every_parameter() {
     for variant in VARIANTS {
         let learner = Learner::new(
             &small(variant, Mixture::Restricted, PomoStart::Pickups),
-            OptimConfig::default(),
+            OptimConfig::pomo(),
             2,
             &device(),
         );
@@ -244,7 +244,7 @@ fn chunks_run_in_parallel_give_the_gradients_of_the_whole_batch() {
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
     let per_instance_chunks = OptimConfig {
         chunk_elements: 1,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let learner = Learner::new(&cfg, per_instance_chunks, 8, &device());
     let batch = rollout(
@@ -287,7 +287,7 @@ fn sampling_inside_the_learner_step_gives_the_rollouts_and_step_of_an_actor_and_
     // Three chunks of two instances: the shared encoding is sliced as the learner slices it.
     let optim = OptimConfig {
         chunk_elements: 2 * 5 * 10 * 11,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let mut apart = Learner::new(&cfg, optim.clone(), 4, &device());
     let mut together = Learner::new(&cfg, optim, 4, &device());
@@ -354,7 +354,7 @@ fn short_training_on_pdp10_cluster_lowers_the_greedy_cost() {
     };
     let optim = OptimConfig {
         lr: 1e-3,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let mut learner = Learner::new(&cfg, optim, 7, &device());
     let before = mean_greedy_cost(&learner.inference_model(), &val);
@@ -379,10 +379,10 @@ fn chunked_teacher_forcing_gives_the_same_step_and_weights_travel_as_bytes() {
     let insts = instances(6, Distribution::Cluster, 21, 5);
     let refs: Vec<&Instance> = insts.iter().collect();
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let whole = OptimConfig::default();
+    let whole = OptimConfig::pomo();
     let chunked = OptimConfig {
         chunk_elements: 1, // one instance per chunk
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let mut a = Learner::new(&cfg, whole, 5, &device());
     let mut b = Learner::new(&cfg, chunked, 5, &device());
@@ -437,7 +437,7 @@ fn a_single_pair_class_trains_without_decisions() {
     };
     for start in [PomoStart::Pickups, PomoStart::Depot] {
         let cfg = small(Variant::Caadrl, Mixture::Restricted, start);
-        let mut learner = Learner::new(&cfg, OptimConfig::default(), 1, &device());
+        let mut learner = Learner::new(&cfg, OptimConfig::pomo(), 1, &device());
         let before = log_probs(&learner.inference_model());
         let mut losses = Vec::new();
         training::train_single_process(&mut learner, ProblemClass::new(1, Distribution::Uniform), 4, 2, |s| {
@@ -460,7 +460,7 @@ fn rollouts_do_not_depend_on_the_thread_count() {
     let insts = instances(7, Distribution::Uniform, 17, 7);
     let refs: Vec<&Instance> = insts.iter().collect();
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
-    let policy = Learner::new(&cfg, OptimConfig::default(), 4, &device()).inference_model();
+    let policy = Learner::new(&cfg, OptimConfig::pomo(), 4, &device()).inference_model();
     let syms = [0, 1, 2, 3, 4, 5, 6];
     let run = |threads: usize, how: Decode| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
@@ -493,7 +493,7 @@ fn the_learning_rate_schedule_sets_each_steps_rate() {
         lr,
         lr_milestones,
         lr_gamma: 0.1,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     let scheduled = optim(1e-3, vec![0, 2]);
     for (step, want) in [(0, 1e-4), (1, 1e-4), (2, 1e-5), (9, 1e-5)] {
@@ -542,7 +542,7 @@ fn the_learning_rate_schedule_sets_each_steps_rate() {
     );
     let zero = OptimConfig {
         lr_gamma: 0.0,
-        ..OptimConfig::default()
+        ..OptimConfig::pomo()
     };
     assert!(zero.check().unwrap_err().contains("optim.lr_gamma"));
 }

@@ -32,7 +32,7 @@ fn max_diff(a: &[f64], b: &[f64]) -> f64 {
 fn reconfigure_takes_the_new_settings_and_keeps_adams_moments() {
     let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
     let class = ProblemClass::new(5, Distribution::Cluster);
-    let mut trained = Learner::new(&cfg, OptimConfig::default(), 3, &device());
+    let mut trained = Learner::new(&cfg, OptimConfig::pomo(), 3, &device());
     train_single_process(&mut trained, class, 8, 3, |_| {});
     let dir = tempfile::tempdir().unwrap();
     trained.save(dir.path()).unwrap();

@@ -158,7 +158,7 @@ fn open_hub(
         nonce: 0,
         symmetries: cfg.optim.symmetries as u32,
         instances_per_step: cfg.batch_size as u32,
-        make_targets: cfg.optim.imitation_targets == training::ImitationTargets::Actors,
+        make_targets: cfg.optim.actors_make_targets(),
         heuristic_share: cfg.optim.imitation_heuristic,
     };
     let first = weights_message(learner.step, learner.weights()?, session, false);
