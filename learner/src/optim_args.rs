@@ -53,8 +53,8 @@ pub struct OptimArgs {
     /// Who makes the self-imitation targets: `actors` (each improves its own
     /// best rollout of every instance by local search and sends it with the
     /// rollouts, so target making scales with the actor hosts) or `learner`
-    /// (it decodes each instance in the eight views; what --imitation-samples,
-    /// --imitation-search and --imitation-starts shape). See docs/training.md,
+    /// (it decodes each instance in the eight views itself, as the three
+    /// imitation options above shape). See docs/training.md,
     /// `optim.imitation_targets`.
     #[arg(long, value_name = "WHO")]
     pub imitation_targets: Option<training::ImitationTargets>,
