@@ -11,8 +11,9 @@
 #   3. an actor cut off the network past the learner's timeout loses its
 #      slot, and after `docker network connect` rejoins by itself;
 #   4. the learner killed and started again resumes from its checkpoint
-#      (--resume-if-present), the actors follow it, and it reaches its step
-#      budget; the checkpoint and the MCAP logs are in the volume on the host;
+#      (--resume-if-present), the actors follow it, and stopped by SIGTERM it
+#      writes its checkpoint and summary; those and the MCAP logs are in the
+#      volume on the host;
 #   5. the accounting identity holds in the final summary.
 # It removes the containers, network, volume and images it made.
 #
@@ -128,7 +129,7 @@ d_model = 32
 n_heads = 4
 d_ff = 64
 EOF
-# The learner's step budget is a flag so that the restart of step 4 can set it.
+# The learner's step budget as a flag (none that a test reaches: the test stops it).
 write_override() {
   cat >"$work/override.yaml" <<EOF
 services:
@@ -216,15 +217,18 @@ before=$(metric step)
 wait_until 150 "the reconnected actor rejoined" both_at_least $((before + 3))
 say "3. actor reconnected, rejoined: step $(metric step)"
 
-# 4. The learner killed and started again, with a budget a little ahead.
+# 4. The learner killed and started again; once both actors train with it,
+# stopped by SIGTERM (a checkpoint and summary.json, exit 0). A step budget
+# instead raced the actors' reconnection backoff: one actor could fill it alone.
 docker kill -s KILL "$learner_id" >/dev/null
 saved=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["step"])' "$runs/checkpoint/state.json")
-budget=$((saved + 30))
-write_override "$budget"
 dc up -d --no-build --no-deps learner >"$work/up.log" 2>&1 || { cat "$work/up.log" >&2; fail "restarting the learner failed"; }
 learner_id=$(dc ps -q learner)
-finished() { [ "$(docker inspect -f '{{.State.Status}}' "$learner_id")" = exited ]; }
-wait_until 300 "the restarted learner reached its budget of $budget steps" finished
+# metrics.jsonl still ends with the killed run's lines, at most checkpoint_every
+# (10) steps past the checkpoint: only the restarted learner writes saved + 20.
+wait_until 300 "both actors training with the restarted learner" both_at_least $((saved + 20))
+docker stop -t 60 "$learner_id" >/dev/null
+budget=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["step"])' "$runs/checkpoint/state.json")
 code=$(docker inspect -f '{{.State.ExitCode}}' "$learner_id")
 [ "$code" = 0 ] || fail "the learner exited with $code"
 log=$(dc logs --no-color learner 2>&1)
@@ -233,17 +237,15 @@ python3 - "$runs" "$budget" "$saved" <<'PY' || fail "the final run files disagre
 import json, os, sys
 runs, budget, saved = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 s = json.load(open(os.path.join(runs, "summary.json")))
-assert s["steps"] == budget, f"summary.json: {s['steps']} steps, the budget was {budget}"
+assert s["steps"] == budget, f"summary.json: {s['steps']} steps, the checkpoint at stop {budget}"
 assert s["steps_this_run"] == budget - saved, f"resumed at {budget - s['steps_this_run']}, the checkpoint was {saved}"
 rejected = sum(s["rejected"].values())
 total = s["trained"] + s["dropped_stale"] + rejected + s["dropped_at_shutdown"]
 assert s["received"] == total, f"received {s['received']} != trained + stale + rejected + dropped {total}"
 assert len(s["actors"]) >= 2, f"after the restart {len(s['actors'])} actor(s) delivered"
-state = json.load(open(os.path.join(runs, "checkpoint", "state.json")))
-assert state["step"] == budget, f"checkpoint at step {state['step']}"
 logs = sorted(f for f in os.listdir(runs) if f.endswith(".mcap"))
 assert "run.mcap" in logs and any(f.startswith("run-from-step-") for f in logs), f"MCAP logs: {logs}"
-print(f"container-test: 4. resumed at step {saved}, reached {budget}; {len(s['actors'])} actors delivered after the restart; "
+print(f"container-test: 4. resumed at step {saved}, stopped at {budget}; {len(s['actors'])} actors delivered after the restart; "
       f"MCAP logs {logs} in the volume")
 print(f"container-test: 5. received {s['received']} = trained {s['trained']} + stale {s['dropped_stale']} "
       f"+ rejected {rejected} + dropped at shutdown {s['dropped_at_shutdown']}")
