@@ -129,13 +129,13 @@ d_model = 32
 n_heads = 4
 d_ff = 64
 EOF
-# The learner's step budget as a flag (none that a test reaches: the test stops it).
-write_override() {
-  cat >"$work/override.yaml" <<EOF
+# The test's images, token and network. The test stops the learner itself;
+# --max-steps only bounds a run the test lost.
+cat >"$work/override.yaml" <<EOF
 services:
   learner:
     image: $image
-    command: ["learner", "--config", "/config/run.toml", "--auth-token-file", "/run/secrets/caadrl_token", "--resume-if-present", "--max-steps", "$1"]
+    command: ["learner", "--config", "/config/run.toml", "--auth-token-file", "/run/secrets/caadrl_token", "--resume-if-present", "--max-steps", "1000000"]
     ports: []
     volumes:
       - $work/run.toml:/config/run.toml:ro
@@ -149,8 +149,6 @@ secrets:
   caadrl_token:
     file: $work/token
 EOF
-}
-write_override 1000000
 dc up -d --no-build --scale actor=2 >"$work/up.log" 2>&1 || { cat "$work/up.log" >&2; fail "compose up failed"; }
 network=$(docker network ls -q --filter "label=com.docker.compose.project=$project" | head -1)
 [ -n "$network" ] || fail "compose made no network"
@@ -186,6 +184,10 @@ wait_until() {
 step_at_least() { [ "$(metric step)" -ge "$1" ]; }
 actors_are() { [ "$(metric actors)" = "$1" ]; }
 both_at_least() { step_at_least "$1" && actors_are 2; }
+# The step of the checkpoint in the volume.
+checkpoint_step() {
+  python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["step"])' "$runs/checkpoint/state.json"
+}
 
 # 1. Both actors in, training under way.
 wait_until 180 "2 actors training" both_at_least 5
@@ -221,31 +223,31 @@ say "3. actor reconnected, rejoined: step $(metric step)"
 # stopped by SIGTERM (a checkpoint and summary.json, exit 0). A step budget
 # instead raced the actors' reconnection backoff: one actor could fill it alone.
 docker kill -s KILL "$learner_id" >/dev/null
-saved=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["step"])' "$runs/checkpoint/state.json")
+saved=$(checkpoint_step)
 dc up -d --no-build --no-deps learner >"$work/up.log" 2>&1 || { cat "$work/up.log" >&2; fail "restarting the learner failed"; }
 learner_id=$(dc ps -q learner)
 # metrics.jsonl still ends with the killed run's lines, at most checkpoint_every
 # (10) steps past the checkpoint: only the restarted learner writes saved + 20.
 wait_until 300 "both actors training with the restarted learner" both_at_least $((saved + 20))
 docker stop -t 60 "$learner_id" >/dev/null
-budget=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["step"])' "$runs/checkpoint/state.json")
+stopped=$(checkpoint_step)
 code=$(docker inspect -f '{{.State.ExitCode}}' "$learner_id")
 [ "$code" = 0 ] || fail "the learner exited with $code"
 log=$(dc logs --no-color learner 2>&1)
 grep -q "learner: resumed .* at step $saved" <<<"$log" || fail "the learner's log does not say it resumed at step $saved"
-python3 - "$runs" "$budget" "$saved" <<'PY' || fail "the final run files disagree (above)"
+python3 - "$runs" "$stopped" "$saved" <<'PY' || fail "the final run files disagree (above)"
 import json, os, sys
-runs, budget, saved = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+runs, stopped, saved = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 s = json.load(open(os.path.join(runs, "summary.json")))
-assert s["steps"] == budget, f"summary.json: {s['steps']} steps, the checkpoint at stop {budget}"
-assert s["steps_this_run"] == budget - saved, f"resumed at {budget - s['steps_this_run']}, the checkpoint was {saved}"
+assert s["steps"] == stopped, f"summary.json: {s['steps']} steps, the checkpoint at stop {stopped}"
+assert s["steps_this_run"] == stopped - saved, f"resumed at {stopped - s['steps_this_run']}, the checkpoint was {saved}"
 rejected = sum(s["rejected"].values())
 total = s["trained"] + s["dropped_stale"] + rejected + s["dropped_at_shutdown"]
 assert s["received"] == total, f"received {s['received']} != trained + stale + rejected + dropped {total}"
 assert len(s["actors"]) >= 2, f"after the restart {len(s['actors'])} actor(s) delivered"
 logs = sorted(f for f in os.listdir(runs) if f.endswith(".mcap"))
 assert "run.mcap" in logs and any(f.startswith("run-from-step-") for f in logs), f"MCAP logs: {logs}"
-print(f"container-test: 4. resumed at step {saved}, stopped at {budget}; {len(s['actors'])} actors delivered after the restart; "
+print(f"container-test: 4. resumed at step {saved}, stopped at {stopped}; {len(s['actors'])} actors delivered after the restart; "
       f"MCAP logs {logs} in the volume")
 print(f"container-test: 5. received {s['received']} = trained {s['trained']} + stale {s['dropped_stale']} "
       f"+ rejected {rejected} + dropped at shutdown {s['dropped_at_shutdown']}")
