@@ -6,6 +6,7 @@
 #
 #   checkpoints/train.sh pdp20-cluster          # to max_steps of checkpoints/pdp20-cluster/train.toml
 #   checkpoints/train.sh pdp20-cluster 6000     # a larger budget: resumes and goes on to step 6000
+#   MAX_TIME=3600 checkpoints/train.sh pdp80-uniform 100000   # ... or stops after an hour of training
 #
 # The run itself lives in runs/ship/CLASS (the full checkpoint with the
 # optimiser, metrics.jsonl and the MCAP logs, one per invocation); it is not
@@ -40,6 +41,7 @@ elif [ -z "${FROM_SCRATCH:-}" ] && [ -f "$dir/state.json" ]; then
   args+=(--init-from "$log/initial-policy")
 fi
 [ -n "${2:-}" ] && args+=(--max-steps "$2")
+[ -n "${MAX_TIME:-}" ] && args+=(--max-time "$MAX_TIME")
 "$bin" "${args[@]}"
 "$bin" export --checkpoint "$log/checkpoint" --out "$dir"
 logs=()
