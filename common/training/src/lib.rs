@@ -206,7 +206,7 @@ impl Learner {
         if w_best == 0.0 && w_starts == 0.0 {
             return (loss, weight, None);
         }
-        if self.config.imitation_targets == ImitationTargets::Actors {
+        if self.config.actors_make_targets() {
             // -mean log pi over the instances whose actor sent a target.
             let (targets, have) = traj.actor_targets();
             let count = have.iter().filter(|&&h| h).count();
