@@ -36,8 +36,9 @@ pub enum Coords {
     #[default]
     Given,
     /// Points fitted to the instance's own costs (classical MDS of its travel
-    /// times): for files whose costs are not the coordinates' distances, or
-    /// that have no coordinates (a TSPPD JSON twin).
+    /// times, then refined by weighted stress so the short legs fit best):
+    /// for files whose costs are not the coordinates' distances, or that have
+    /// no coordinates (a TSPPD JSON twin).
     Fitted,
 }
 

@@ -1,7 +1,12 @@
-//! Coordinates fitted to an instance's own costs (classical multidimensional
-//! scaling), for a policy that reads coordinates on an instance priced by a
-//! travel-time matrix: the plane in which Euclidean distances best match the
-//! costs, where the file's coordinates may match them poorly (or be absent).
+//! Coordinates fitted to an instance's own costs, for a policy that reads
+//! coordinates on an instance priced by a travel-time matrix: the plane in
+//! which Euclidean distances best match the costs, where the file's
+//! coordinates may match them poorly (or be absent).
+//!
+//! Two stages: classical multidimensional scaling gives the best plane in the
+//! least-squares sense of squared costs, which the long legs dominate; then
+//! weighted stress majorization (SMACOF, weights 1 / cost) moves the points so
+//! that the short legs, the ones a good route is made of, are right.
 
 use crate::instance::Instance;
 
@@ -17,13 +22,31 @@ const ROUNDS: usize = 300;
 /// square roots of their eigenvalues. Deterministic; the scale is the costs'.
 pub fn fitted_coords(inst: &Instance) -> Vec<[f32; 2]> {
     let m = inst.n_nodes();
-    let d = |a: usize, b: usize| match (a, b) {
+    let d: Vec<f64> = (0..m * m).map(|k| symmetric_cost(inst, k / m, k % m)).collect();
+    let start = classical_scaling(&d, m);
+    refine_by_stress(&d, m, start)
+        .into_iter()
+        .map(|p| [p[0] as f32, p[1] as f32])
+        .collect()
+}
+
+/// The cost between `a` and `b` that the plane can show: both directions
+/// averaged; the depot's are its legs out, since an open route's legs back
+/// cost nothing.
+fn symmetric_cost(inst: &Instance, a: usize, b: usize) -> f64 {
+    match (a, b) {
         _ if a == b => 0.0,
         (0, x) | (x, 0) => inst.dist(0, x),
         _ => 0.5 * (inst.dist(a, b) + inst.dist(b, a)),
-    };
+    }
+}
+
+/// [m] points from the [m, m] symmetric costs `d` (row-major) by classical
+/// scaling: the top two eigenvectors of the double-centred squared costs,
+/// scaled by the square roots of their eigenvalues.
+fn classical_scaling(d: &[f64], m: usize) -> Vec<[f64; 2]> {
     // B = -1/2 J D^2 J with J = I - 11'/m.
-    let mut g: Vec<f64> = (0..m * m).map(|k| d(k / m, k % m).powi(2)).collect();
+    let mut g: Vec<f64> = d.iter().map(|x| x * x).collect();
     let row: Vec<f64> = (0..m)
         .map(|i| g[i * m..(i + 1) * m].iter().sum::<f64>() / m as f64)
         .collect();
@@ -33,7 +56,7 @@ pub fn fitted_coords(inst: &Instance) -> Vec<[f32; 2]> {
             g[i * m + j] = -0.5 * (g[i * m + j] - row[i] - row[j] + all);
         }
     }
-    let mut out = vec![[0.0f32; 2]; m];
+    let mut out = vec![[0.0f64; 2]; m];
     for axis in 0..2 {
         // A start with no symmetry of its own, so it is not orthogonal to the answer.
         let mut v: Vec<f64> = (0..m).map(|i| 1.0 + ((i * 7 + axis * 3) % 11) as f64).collect();
@@ -48,7 +71,7 @@ pub fn fitted_coords(inst: &Instance) -> Vec<[f32; 2]> {
             v = w.iter().map(|x| x / norm).collect();
         }
         for (point, vi) in out.iter_mut().zip(&v) {
-            point[axis] = (vi * lambda.sqrt()) as f32;
+            point[axis] = vi * lambda.sqrt();
         }
         // Deflate: the next round finds the next eigenvector.
         for i in 0..m {
@@ -58,6 +81,61 @@ pub fn fitted_coords(inst: &Instance) -> Vec<[f32; 2]> {
         }
     }
     out
+}
+
+/// Sweeps of [`refine_by_stress`] at most; it stops earlier once a sweep
+/// lowers the stress by less than [`STRESS_TOLERANCE`] of itself.
+const STRESS_SWEEPS: usize = 500;
+const STRESS_TOLERANCE: f64 = 1e-7;
+
+/// Moves `points` to lower the weighted stress sum over pairs of
+/// w (|x_a - x_b| - d_ab)^2 with w = 1 / d_ab (pairs at cost 0 left free):
+/// each point in turn goes to the minimiser of the stress's majorizer with
+/// the others held, which never raises the stress (SMACOF's bound, one
+/// point at a time), so the sweeps descend from the classical start.
+fn refine_by_stress(d: &[f64], m: usize, mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
+    let weight = |a: usize, b: usize| {
+        let c = d[a * m + b];
+        if a != b && c > 0.0 { 1.0 / c } else { 0.0 }
+    };
+    let stress = |x: &[[f64; 2]]| -> f64 {
+        let mut s = 0.0;
+        for a in 0..m {
+            for b in a + 1..m {
+                let e = (x[a][0] - x[b][0]).hypot(x[a][1] - x[b][1]);
+                s += weight(a, b) * (e - d[a * m + b]).powi(2);
+            }
+        }
+        s
+    };
+    let mut last = stress(&points);
+    for _ in 0..STRESS_SWEEPS {
+        for a in 0..m {
+            let (mut sum, mut total) = ([0.0, 0.0], 0.0);
+            for b in 0..m {
+                let w = weight(a, b);
+                if w == 0.0 {
+                    continue;
+                }
+                let (dx, dy) = (points[a][0] - points[b][0], points[a][1] - points[b][1]);
+                let e = dx.hypot(dy);
+                // Coincident points: push along no direction, only pull.
+                let r = if e > 0.0 { d[a * m + b] / e } else { 0.0 };
+                sum[0] += w * (points[b][0] + r * dx);
+                sum[1] += w * (points[b][1] + r * dy);
+                total += w;
+            }
+            if total > 0.0 {
+                points[a] = [sum[0] / total, sum[1] / total];
+            }
+        }
+        let now = stress(&points);
+        if last - now <= STRESS_TOLERANCE * last {
+            break;
+        }
+        last = now;
+    }
+    points
 }
 
 #[cfg(test)]
@@ -91,5 +169,48 @@ mod tests {
         let again = fitted_coords(&open);
         let e = (again[0][0] - again[4][0]).hypot(again[0][1] - again[4][1]) as f64;
         assert!((e - inst.dist(0, 4)).abs() < 1e-3);
+    }
+
+    /// The weighted stress that [`refine_by_stress`] lowers.
+    fn weighted_stress(d: &[f64], m: usize, x: &[[f64; 2]]) -> f64 {
+        let mut s = 0.0;
+        for a in 0..m {
+            for b in a + 1..m {
+                let e = (x[a][0] - x[b][0]).hypot(x[a][1] - x[b][1]);
+                s += (e - d[a * m + b]).powi(2) / d[a * m + b];
+            }
+        }
+        s
+    }
+
+    /// Travel times that no plane holds (distances scaled leg by leg): the
+    /// refinement fits them, weighted to the short legs, clearly better than
+    /// the classical start it leaves from.
+    #[test]
+    fn stress_refinement_fits_non_planar_costs_better_than_classical_scaling() {
+        use crate::generator::{Distribution, Generator, ProblemClass};
+        let inst = Generator::new(ProblemClass::new(8, Distribution::Uniform), 5).next_instance();
+        let m = inst.n_nodes();
+        let mut rng = crate::rng::Pcg64::seed(9);
+        let mut t = vec![0.0; m * m];
+        for a in 0..m {
+            for b in a + 1..m {
+                let v = inst.dist(a, b) * rng.uniform(0.6, 1.4);
+                t[a * m + b] = v;
+                t[b * m + a] = v;
+            }
+        }
+        let priced = inst.clone().with_costs(Costs::Matrix(Arc::new(t.clone()))).unwrap();
+        let d: Vec<f64> = (0..m * m).map(|k| symmetric_cost(&priced, k / m, k % m)).collect();
+        let classical = weighted_stress(&d, m, &classical_scaling(&d, m));
+        let fit: Vec<[f64; 2]> = fitted_coords(&priced)
+            .iter()
+            .map(|p| [p[0] as f64, p[1] as f64])
+            .collect();
+        let refined = weighted_stress(&d, m, &fit);
+        assert!(
+            refined < 0.8 * classical,
+            "stress {refined} against the classical {classical}"
+        );
     }
 }
