@@ -93,9 +93,11 @@ enum Command {
         /// Model solver: the checkpoint directory (holds state.json and model.bpk).
         #[arg(long, value_name = "DIR", required_if_eq("solver", "model"))]
         checkpoint: Option<PathBuf>,
-        /// Model solver: `greedy` (multi-start, one rollout per pickup) or
-        /// `sample:K` (K sampled rollouts per instance); the best tour is kept.
-        #[arg(long, default_value = "greedy", value_name = "greedy|sample:K")]
+        /// Model solver: `greedy` (multi-start, one rollout per pickup),
+        /// `sample:K` (K sampled rollouts per instance), or `sample:K@T` (K
+        /// samples at temperature T: T > 1 spreads them, for costs the
+        /// coordinates describe only roughly); the best tour is kept.
+        #[arg(long, default_value = "greedy", value_name = "greedy|sample:K|sample:K@T")]
         decode: Decode,
         /// Model solver: 8 also decodes the eight symmetric copies of each
         /// instance (x8 augmentation) and keeps the best; 1 decodes as given.
@@ -113,7 +115,8 @@ enum Command {
         backend: Backend,
         /// Model solver: the coordinates the policy reads. `fitted` places the
         /// nodes where Euclidean distances best match the file's own costs
-        /// (classical MDS), for travel-time matrices that the coordinates match
+        /// (classical MDS, refined by stress weighted to the short legs), for
+        /// travel-time matrices that the coordinates match
         /// poorly, or files without coordinates; tours are scored by the costs
         /// either way.
         #[arg(long, value_enum, default_value_t = learner::eval::Coords::Given)]

@@ -20,6 +20,45 @@ pub enum Decode {
     Greedy,
     /// `k` sampled rollouts per instance, spread over the starts.
     Sample(usize),
+    /// `k` sampled rollouts per instance from the policy's distribution at
+    /// a temperature: each step's log-probabilities divided by T, then
+    /// renormalised. T > 1 spreads the samples, for instances whose costs
+    /// the coordinates the policy reads describe only roughly (travel
+    /// times): the best of K tours, priced by the instance's own costs, then
+    /// comes from a wider neighbourhood of the policy's mode.
+    SampleAt(usize, Temperature),
+}
+
+/// A sampling temperature: finite and > 0 (so never NaN, hence `Eq`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Temperature(f32);
+
+impl Eq for Temperature {}
+
+impl Temperature {
+    /// `None` unless `t` is finite and > 0.
+    pub fn new(t: f32) -> Option<Temperature> {
+        (t.is_finite() && t > 0.0).then_some(Temperature(t))
+    }
+
+    pub fn get(self) -> f32 {
+        self.0
+    }
+}
+
+impl Decode {
+    /// Whether the decoding draws at random (`sample:K`, `sample:K@T`).
+    pub fn samples(self) -> bool {
+        !matches!(self, Decode::Greedy)
+    }
+
+    /// The temperature the decoding samples at (1 for `sample:K`).
+    pub fn temperature(self) -> f32 {
+        match self {
+            Decode::SampleAt(_, t) => t.get(),
+            _ => 1.0,
+        }
+    }
 }
 
 impl std::str::FromStr for Decode {
@@ -28,12 +67,25 @@ impl std::str::FromStr for Decode {
         if s == "greedy" {
             return Ok(Decode::Greedy);
         }
-        let k = s
-            .strip_prefix("sample:")
-            .and_then(|k| k.parse::<usize>().ok())
-            .filter(|&k| k > 0);
-        k.map(Decode::Sample)
-            .ok_or_else(|| format!("`{s}` is not a decoding: expected `greedy` or `sample:K` with K >= 1"))
+        let usage = || {
+            format!(
+                "`{s}` is not a decoding: expected `greedy`, `sample:K` with K >= 1, or `sample:K@T` \
+                 (at temperature T > 0, e.g. sample:1280@1.5)"
+            )
+        };
+        let rest = s.strip_prefix("sample:").ok_or_else(usage)?;
+        let (k, t) = match rest.split_once('@') {
+            Some((k, t)) => (k, Some(t)),
+            None => (rest, None),
+        };
+        let k = k.parse::<usize>().ok().filter(|&k| k > 0).ok_or_else(usage)?;
+        match t {
+            None => Ok(Decode::Sample(k)),
+            Some(t) => {
+                let t = t.parse::<f32>().ok().and_then(Temperature::new).ok_or_else(usage)?;
+                Ok(Decode::SampleAt(k, t))
+            }
+        }
     }
 }
 
@@ -42,6 +94,7 @@ impl std::fmt::Display for Decode {
         match self {
             Decode::Greedy => write!(f, "greedy"),
             Decode::Sample(k) => write!(f, "sample:{k}"),
+            Decode::SampleAt(k, t) => write!(f, "sample:{k}@{}", t.get()),
         }
     }
 }
@@ -109,7 +162,7 @@ pub fn decided_steps(n_pairs: usize, forced_start: bool) -> std::ops::Range<usiz
 /// The start of rollout `p` of `per_instance`: `Some(pickup)` when forced.
 pub fn start_of(p: usize, n_pairs: usize, start: PomoStart, decode: Decode) -> Option<usize> {
     match (start, decode) {
-        (PomoStart::Depot, Decode::Sample(_)) => None,
+        (PomoStart::Depot, Decode::Sample(_) | Decode::SampleAt(..)) => None,
         _ => Some(1 + p % n_pairs),
     }
 }
@@ -118,7 +171,7 @@ pub fn start_of(p: usize, n_pairs: usize, start: PomoStart, decode: Decode) -> O
 pub fn rollouts_per_instance(n_pairs: usize, decode: Decode) -> usize {
     match decode {
         Decode::Greedy => n_pairs,
-        Decode::Sample(k) => k,
+        Decode::Sample(k) | Decode::SampleAt(k, _) => k,
     }
 }
 
@@ -203,9 +256,7 @@ pub fn decode(
 /// The random streams [`decode`] gives `b` instances: one seed each, drawn
 /// from `rng` in instance order, when `decode` samples.
 pub fn instance_seeds(b: usize, decode: Decode, rng: &mut Pcg64) -> Vec<Option<u64>> {
-    (0..b)
-        .map(|_| matches!(decode, Decode::Sample(_)).then(|| rng.next_u64()))
-        .collect()
+    (0..b).map(|_| decode.samples().then(|| rng.next_u64())).collect()
 }
 
 /// [`decode`] with each instance's stream given (see [`instance_seeds`]).
@@ -272,6 +323,7 @@ fn decode_instance(
     let (mut stay_sum, mut stay_count) = (0.0, 0usize);
     let (mut feasible, mut lp) = (Vec::with_capacity(2 * n), Vec::with_capacity(2 * n));
     let mut rollouts = Vec::with_capacity(p);
+    let inverse_t = 1.0 / decode.temperature();
     for r in 0..p {
         let mut s = RouteState::new(n);
         let first = start_of(r, n, start, decode);
@@ -284,6 +336,9 @@ fn decode_instance(
             if let Some(stay) = policy.log_probs(s.first, s.last, &feasible, &mut lp) {
                 stay_sum += stay as f64;
                 stay_count += 1;
+            }
+            if inverse_t != 1.0 {
+                temper(&mut lp, inverse_t);
             }
             let i = match rng.as_deref_mut() {
                 None => argmax(&lp),
@@ -313,6 +368,17 @@ fn argmax(x: &[f32]) -> usize {
         }
     }
     best
+}
+
+/// Replaces log-probabilities with those of the distribution at temperature
+/// 1 / `inverse_t`: `x / T` renormalised (a log-sum-exp from the largest).
+fn temper(log_probs: &mut [f32], inverse_t: f32) {
+    let top = log_probs.iter().fold(f32::NEG_INFINITY, |m, &x| m.max(x)) * inverse_t;
+    let norm: f32 = log_probs.iter().map(|&x| (x * inverse_t - top).exp()).sum();
+    let shift = top + norm.ln();
+    for x in log_probs.iter_mut() {
+        *x = *x * inverse_t - shift;
+    }
 }
 
 /// Inverse-CDF sampling: the index of one of `log_probs` (the feasible nodes' log-probabilities).

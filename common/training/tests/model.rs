@@ -546,3 +546,63 @@ fn the_learning_rate_schedule_sets_each_steps_rate() {
     };
     assert!(zero.check().unwrap_err().contains("optim.lr_gamma"));
 }
+
+/// `sample:K@T` divides each step's log-probabilities by T: at T = 1 it is
+/// `sample:K` draw for draw; far below 1 every sample is the greedy
+/// rollout of its start; and the distribution it draws from (whose
+/// log-probabilities it records) spreads as T rises.
+#[test]
+fn sampling_at_a_temperature_sharpens_or_spreads_the_tours() {
+    use policy::rollout::Temperature;
+    let n = 6;
+    let insts = instances(n, Distribution::Uniform, 41, 2);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let policy = policy::Policy::init(
+        &small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups),
+        &device(),
+        3,
+    );
+    let at = |t: f32, k: usize| {
+        let how = Decode::SampleAt(k, Temperature::new(t).unwrap());
+        rollout(&policy, &refs, &[0; 2], how, &mut Pcg64::seed(4))
+    };
+    let tours = |b: &policy::rollout::RolloutBatch| -> Vec<Vec<usize>> {
+        b.rollouts.iter().map(|r| r.actions.clone()).collect()
+    };
+    let plain = rollout(&policy, &refs, &[0; 2], Decode::Sample(64), &mut Pcg64::seed(4));
+    assert_eq!(tours(&at(1.0, 64)), tours(&plain));
+    let greedy = rollout(&policy, &refs, &[0; 2], Decode::Greedy, &mut Pcg64::seed(4));
+    assert_eq!(tours(&at(1e-4, n)), tours(&greedy), "a cold sample is the argmax");
+    // The recorded log-probabilities are those of the tempered distribution,
+    // so their mean is minus its entropy: lower (more spread) as T rises.
+    let entropy = |t: f32| {
+        let b = at(t, 256);
+        assert!(b.rollouts.iter().all(|r| r.log_prob.is_finite() && r.log_prob < 0.0));
+        -b.rollouts.iter().map(|r| r.log_prob).sum::<f64>() / b.rollouts.len() as f64
+    };
+    let (cold, warm, hot) = (entropy(0.3), entropy(1.0), entropy(4.0));
+    assert!(
+        cold < warm && warm < hot,
+        "entropy of the tours at T = 0.3, 1, 4: {cold}, {warm}, {hot}"
+    );
+}
+
+#[test]
+fn decodings_parse_and_print_with_their_temperature() {
+    for s in ["greedy", "sample:16", "sample:1280@1.5", "sample:8@0.25"] {
+        assert_eq!(s.parse::<Decode>().unwrap().to_string(), s);
+    }
+    assert_eq!("sample:16@2".parse::<Decode>().unwrap().temperature(), 2.0);
+    for bad in [
+        "sample:16@0",
+        "sample:16@-1",
+        "sample:16@x",
+        "sample:16@inf",
+        "sample:0@2",
+        "sample:@2",
+        "beam:4",
+    ] {
+        let err = bad.parse::<Decode>().unwrap_err();
+        assert!(err.contains("sample:K@T"), "{bad}: {err}");
+    }
+}
