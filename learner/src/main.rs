@@ -171,7 +171,7 @@ enum Command {
     /// reproduced exactly, e.g. --problem pdp20-cluster --seed 710020002
     /// --count 100 --prefix pdp20-cluster-v.
     Generate {
-        /// Class and distribution: pdpM-cluster or pdpM-uniform (M = 2n customers).
+        /// Class and distribution: pdpM-cluster, pdpM-uniform or pdpM-local (M = 2n customers), -open for open routes.
         #[arg(long, value_name = "CLASS")]
         problem: ProblemClass,
         #[arg(long)]

@@ -1,7 +1,9 @@
 //! The two instance generators of `shared/data/README.md`, `cluster` and
 //! `uniform`, drawn from NumPy's `default_rng` stream (see [`crate::rng`]) in
 //! the README's order, so a (distribution, n, seed) triple names the same
-//! instances everywhere, including the public validation files.
+//! instances everywhere, including the public validation files; and this
+//! project's `local` (meal delivery: each order delivered near where it was
+//! picked up), drawn from the same stream in the order its doc gives.
 
 use crate::instance::{Instance, Route};
 use crate::rng::Pcg64;
@@ -18,27 +20,42 @@ pub enum Distribution {
     Cluster,
     /// Depot, pickups and deliveries uniform on the unit square.
     Uniform,
+    /// Depot and pickups uniform on the unit square; each delivery its
+    /// pickup plus an offset ~ N(0, LOCAL_SPREAD^2 I), each coordinate
+    /// clipped to [0, 1]: orders taken to customers near the restaurant they
+    /// came from, as in meal delivery (the TSPPD library's grubhub set).
+    /// Drawn in this order: the depot's x and y, the pickups (n x 2
+    /// uniforms), then the offsets (n x 2 normals, row-major).
+    Local,
 }
 
+/// The standard deviation of a `local` delivery's offset from its pickup,
+/// per axis: a median pickup-to-delivery distance of about 0.24 of the
+/// square's side (1.18 sigma before clipping), against 0.52 for two
+/// independent uniform points.
+pub const LOCAL_SPREAD: f64 = 0.25;
+
 impl Distribution {
-    pub const ALL: [Distribution; 2] = [Distribution::Cluster, Distribution::Uniform];
+    pub const ALL: [Distribution; 3] = [Distribution::Cluster, Distribution::Uniform, Distribution::Local];
 
     pub fn name(self) -> &'static str {
         match self {
             Distribution::Cluster => "cluster",
             Distribution::Uniform => "uniform",
+            Distribution::Local => "local",
         }
     }
 
     /// How many of the unit square's symmetries, in
     /// [`crate::symmetry::symmetry`]'s order, map this generator's
-    /// distribution onto itself: all 8 for `uniform`; for `cluster`
+    /// distribution onto itself: all 8 for `uniform` and `local` (a uniform
+    /// square and an isotropic offset); for `cluster`
     /// (pickups around (0.25, 0.25), deliveries around (0.75, 0.75)) only
     /// the identity and the swap of x and y, the others move the clusters.
     pub fn symmetries_kept(self) -> usize {
         match self {
             Distribution::Cluster => 2,
-            Distribution::Uniform => 8,
+            Distribution::Uniform | Distribution::Local => 8,
         }
     }
 }
@@ -55,7 +72,10 @@ impl FromStr for Distribution {
         match s {
             "cluster" => Ok(Distribution::Cluster),
             "uniform" => Ok(Distribution::Uniform),
-            _ => Err(format!("unknown distribution `{s}`: expected `cluster` or `uniform`")),
+            "local" => Ok(Distribution::Local),
+            _ => Err(format!(
+                "unknown distribution `{s}`: expected `cluster`, `uniform` or `local`"
+            )),
         }
     }
 }
@@ -109,7 +129,7 @@ impl FromStr for ProblemClass {
     fn from_str(s: &str) -> Result<Self, String> {
         let usage = || {
             format!(
-                "`{s}` is not a problem class: expected pdpM-cluster or pdpM-uniform with M even, \
+                "`{s}` is not a problem class: expected pdpM-cluster, pdpM-uniform or pdpM-local with M even, \
                  e.g. pdp20-cluster, and -open for routes that end at their last delivery (pdp30-uniform-open)"
             )
         };
@@ -192,6 +212,17 @@ impl Generator {
                 let depot = [rng.uniform(0.0, 1.0) as f32, rng.uniform(0.0, 1.0) as f32];
                 let pickups = points(n, || rng.uniform(0.0, 1.0));
                 let deliveries = points(n, || rng.uniform(0.0, 1.0));
+                (depot, pickups, deliveries)
+            }
+            Distribution::Local => {
+                let depot = [rng.uniform(0.0, 1.0) as f32, rng.uniform(0.0, 1.0) as f32];
+                let pickups = points(n, || rng.uniform(0.0, 1.0));
+                let offsets = points(n, || rng.normal(0.0, LOCAL_SPREAD));
+                let deliveries = pickups
+                    .iter()
+                    .zip(&offsets)
+                    .map(|(p, o)| [clip01((p[0] + o[0]) as f64) as f32, clip01((p[1] + o[1]) as f64) as f32])
+                    .collect();
                 (depot, pickups, deliveries)
             }
         };
@@ -288,5 +319,50 @@ mod tests {
                 assert!(moved(kept) > 0.2, "{d}: symmetry {kept} keeps the means");
             }
         }
+    }
+
+    fn median(mut v: Vec<f64>) -> f64 {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    }
+
+    /// A `local` delivery lies near its own pickup: the median distance is
+    /// near the spread's (about 0.25 after clipping), where a `uniform`
+    /// instance's pairs are as far apart as any two random points; every
+    /// coordinate stays in the unit square.
+    #[test]
+    fn local_deliveries_lie_near_their_pickups() {
+        let pair_distances = |d: Distribution| -> Vec<f64> {
+            Generator::new(ProblemClass::new(10, d), 11)
+                .take(100)
+                .flat_map(|i| {
+                    let (p, q) = (i.pickups().to_vec(), i.deliveries().to_vec());
+                    p.into_iter()
+                        .zip(q)
+                        .map(|(a, b)| ((a[0] - b[0]) as f64).hypot((a[1] - b[1]) as f64))
+                        .collect::<Vec<_>>()
+                })
+                .collect()
+        };
+        let local = median(pair_distances(Distribution::Local));
+        let uniform = median(pair_distances(Distribution::Uniform));
+        assert!((0.22..0.28).contains(&local), "local median {local}");
+        assert!(uniform > 0.45, "uniform median {uniform}");
+        for inst in Generator::new(ProblemClass::new(10, Distribution::Local), 12).take(100) {
+            assert!(
+                inst.coords().iter().flatten().all(|&c| (0.0..=1.0).contains(&c)),
+                "{}",
+                inst.name
+            );
+        }
+    }
+
+    #[test]
+    fn local_classes_parse_and_print() {
+        let c: ProblemClass = "pdp20-local-open".parse().unwrap();
+        assert_eq!(c, ProblemClass::new(10, Distribution::Local).with_route(Route::Open));
+        assert_eq!(c.to_string(), "pdp20-local-open");
+        let err = "pdp20-nearby".parse::<ProblemClass>().unwrap_err();
+        assert!(err.contains("`local`"), "{err}");
     }
 }
