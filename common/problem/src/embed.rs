@@ -15,11 +15,9 @@ use crate::instance::Instance;
 /// matrix stand well apart from the rest.
 const ROUNDS: usize = 300;
 
-/// [2n + 1] points whose Euclidean distances approximate the instance's costs:
-/// the top two eigenvectors of the double-centred squared cost matrix (made
-/// symmetric by averaging both directions; the depot's distances are its
-/// legs out, since an open route's legs back cost nothing), scaled by the
-/// square roots of their eigenvalues. Deterministic; the scale is the costs'.
+/// [2n + 1] points whose Euclidean distances approximate the instance's costs
+/// (made symmetric by [`symmetric_cost`]): classical scaling, then
+/// [`refine_by_stress`]. Deterministic; the scale is the costs'.
 pub fn fitted_coords(inst: &Instance) -> Vec<[f32; 2]> {
     let m = inst.n_nodes();
     let d: Vec<f64> = (0..m * m).map(|k| symmetric_cost(inst, k / m, k % m)).collect();
@@ -94,21 +92,8 @@ const STRESS_TOLERANCE: f64 = 1e-7;
 /// the others held, which never raises the stress (SMACOF's bound, one
 /// point at a time), so the sweeps descend from the classical start.
 fn refine_by_stress(d: &[f64], m: usize, mut points: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
-    let weight = |a: usize, b: usize| {
-        let c = d[a * m + b];
-        if a != b && c > 0.0 { 1.0 / c } else { 0.0 }
-    };
-    let stress = |x: &[[f64; 2]]| -> f64 {
-        let mut s = 0.0;
-        for a in 0..m {
-            for b in a + 1..m {
-                let e = (x[a][0] - x[b][0]).hypot(x[a][1] - x[b][1]);
-                s += weight(a, b) * (e - d[a * m + b]).powi(2);
-            }
-        }
-        s
-    };
-    let mut last = stress(&points);
+    let weight = |a: usize, b: usize| stress_weight(d[a * m + b]);
+    let mut last = weighted_stress(d, m, &points);
     for _ in 0..STRESS_SWEEPS {
         for a in 0..m {
             let (mut sum, mut total) = ([0.0, 0.0], 0.0);
@@ -129,13 +114,31 @@ fn refine_by_stress(d: &[f64], m: usize, mut points: Vec<[f64; 2]>) -> Vec<[f64;
                 points[a] = [sum[0] / total, sum[1] / total];
             }
         }
-        let now = stress(&points);
+        let now = weighted_stress(d, m, &points);
         if last - now <= STRESS_TOLERANCE * last {
             break;
         }
         last = now;
     }
     points
+}
+
+/// The weight of a pair at cost `c` in the stress: 1 / c, and 0 (free) for
+/// coincident nodes and the diagonal.
+fn stress_weight(c: f64) -> f64 {
+    if c > 0.0 { 1.0 / c } else { 0.0 }
+}
+
+/// The weighted stress of `x` against the [m, m] symmetric costs `d`.
+fn weighted_stress(d: &[f64], m: usize, x: &[[f64; 2]]) -> f64 {
+    let mut s = 0.0;
+    for a in 0..m {
+        for b in a + 1..m {
+            let e = (x[a][0] - x[b][0]).hypot(x[a][1] - x[b][1]);
+            s += stress_weight(d[a * m + b]) * (e - d[a * m + b]).powi(2);
+        }
+    }
+    s
 }
 
 #[cfg(test)]
@@ -169,18 +172,6 @@ mod tests {
         let again = fitted_coords(&open);
         let e = (again[0][0] - again[4][0]).hypot(again[0][1] - again[4][1]) as f64;
         assert!((e - inst.dist(0, 4)).abs() < 1e-3);
-    }
-
-    /// The weighted stress that [`refine_by_stress`] lowers.
-    fn weighted_stress(d: &[f64], m: usize, x: &[[f64; 2]]) -> f64 {
-        let mut s = 0.0;
-        for a in 0..m {
-            for b in a + 1..m {
-                let e = (x[a][0] - x[b][0]).hypot(x[a][1] - x[b][1]);
-                s += (e - d[a * m + b]).powi(2) / d[a * m + b];
-            }
-        }
-        s
     }
 
     /// Travel times that no plane holds (distances scaled leg by leg): the

@@ -30,9 +30,9 @@ pub enum Distribution {
 }
 
 /// The standard deviation of a `local` delivery's offset from its pickup,
-/// per axis: a median pickup-to-delivery distance of about 0.24 of the
-/// square's side (1.18 sigma before clipping), against 0.52 for two
-/// independent uniform points.
+/// per axis: a median pickup-to-delivery distance of about 0.25 of the
+/// square's side after clipping (1.18 sigma, 0.29, before), the grubhub
+/// set's median, against 0.52 for two independent uniform points.
 pub const LOCAL_SPREAD: f64 = 0.25;
 
 impl Distribution {
