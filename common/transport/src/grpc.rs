@@ -218,7 +218,7 @@ impl Default for ServeOptions {
     }
 }
 
-/// How often the learner pings each gRPC connection, and how long it waits for the answer.
+/// How often each side pings a gRPC connection, and how long it waits for the answer.
 pub const KEEPALIVE: Duration = Duration::from_secs(15);
 
 /// Serves the learner and health services on `listener` until `shutdown`,
@@ -415,7 +415,14 @@ async fn attempt(
 ) -> Attempt {
     let (url, run, bearer) = (who.url, who.run, who.bearer.clone());
     let mut endpoint = match tonic::transport::Endpoint::from_shared(url.to_string()) {
-        Ok(e) => e.connect_timeout(Duration::from_secs(5)),
+        // The actor pings too: a connection cut without a word (a network
+        // pulled, a host gone) otherwise leaves its streams waiting forever on
+        // a peer that will never answer, and the actor out of the run.
+        Ok(e) => e
+            .connect_timeout(Duration::from_secs(5))
+            .http2_keep_alive_interval(KEEPALIVE)
+            .keep_alive_timeout(KEEPALIVE)
+            .keep_alive_while_idle(true),
         Err(e) => {
             return Attempt::Fatal(ClientError::Setup(format!(
                 "--learner {url}: not a URL ({e}); expected e.g. http://HOST:50051"
