@@ -162,7 +162,7 @@ pub fn decided_steps(n_pairs: usize, forced_start: bool) -> std::ops::Range<usiz
 /// The start of rollout `p` of `per_instance`: `Some(pickup)` when forced.
 pub fn start_of(p: usize, n_pairs: usize, start: PomoStart, decode: Decode) -> Option<usize> {
     match (start, decode) {
-        (PomoStart::Depot, Decode::Sample(_) | Decode::SampleAt(..)) => None,
+        (PomoStart::Depot, d) if d.samples() => None,
         _ => Some(1 + p % n_pairs),
     }
 }

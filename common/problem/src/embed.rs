@@ -191,7 +191,7 @@ mod tests {
                 t[b * m + a] = v;
             }
         }
-        let priced = inst.clone().with_costs(Costs::Matrix(Arc::new(t.clone()))).unwrap();
+        let priced = inst.clone().with_costs(Costs::Matrix(Arc::new(t))).unwrap();
         let d: Vec<f64> = (0..m * m).map(|k| symmetric_cost(&priced, k / m, k % m)).collect();
         let classical = weighted_stress(&d, m, &classical_scaling(&d, m));
         let fit: Vec<[f64; 2]> = fitted_coords(&priced)

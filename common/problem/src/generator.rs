@@ -221,7 +221,7 @@ impl Generator {
                 let deliveries = pickups
                     .iter()
                     .zip(&offsets)
-                    .map(|(p, o)| [clip01((p[0] + o[0]) as f64) as f32, clip01((p[1] + o[1]) as f64) as f32])
+                    .map(|(p, o)| [0, 1].map(|a| clip01((p[a] + o[a]) as f64) as f32))
                     .collect();
                 (depot, pickups, deliveries)
             }
@@ -335,13 +335,7 @@ mod tests {
         let pair_distances = |d: Distribution| -> Vec<f64> {
             Generator::new(ProblemClass::new(10, d), 11)
                 .take(100)
-                .flat_map(|i| {
-                    let (p, q) = (i.pickups().to_vec(), i.deliveries().to_vec());
-                    p.into_iter()
-                        .zip(q)
-                        .map(|(a, b)| ((a[0] - b[0]) as f64).hypot((a[1] - b[1]) as f64))
-                        .collect::<Vec<_>>()
-                })
+                .flat_map(|i| (1..=10).map(move |k| i.dist(k, k + 10)))
                 .collect()
         };
         let local = median(pair_distances(Distribution::Local));
