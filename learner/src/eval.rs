@@ -4,7 +4,8 @@
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use policy::Backend;
-use policy::rollout::{Decode, rollout, rollouts_per_instance};
+use policy::cost_bias::CostBias;
+use policy::rollout::{Decode, rollout_biased, rollouts_per_instance};
 use policy::weights::load_policy;
 use problem::data::{DataError, Dataset, Reference, SolutionRecord, read_any, read_references, write_jsonl};
 use problem::rng::Pcg64;
@@ -55,6 +56,9 @@ pub struct ModelOptions {
     pub chunk: Option<usize>,
     pub backend: Backend,
     pub coords: Coords,
+    /// Each step's log-probabilities moved by how much dearer each leg is
+    /// than its points show (`policy::cost_bias`); none by default.
+    pub cost_bias: CostBias,
 }
 
 #[derive(Clone, Debug)]
@@ -309,7 +313,15 @@ fn plot_routes(
 ) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let solver = match (&opts.model, opts.solver) {
-        (Some(m), SolverKind::Model) => format!("model {}{}", m.decode, if m.augment { " x8" } else { "" }),
+        (Some(m), SolverKind::Model) => format!(
+            "model {}{}{}",
+            m.decode,
+            if m.augment { " x8" } else { "" },
+            match m.cost_bias.get() {
+                0.0 => String::new(),
+                beta => format!(" cost bias {beta}"),
+            }
+        ),
         (_, s) => s.name().to_string(),
     };
     for (inst, r) in instances.iter().zip(records) {
@@ -478,7 +490,7 @@ pub fn solve_with_policy(
                 .flat_map(|&i| std::iter::repeat_n(&instances[i], copies))
                 .collect();
             let syms: Vec<usize> = (0..refs.len()).map(|k| k % copies).collect();
-            let batch = rollout(policy, &refs, &syms, m.decode, &mut rng);
+            let batch = rollout_biased(policy, &refs, &syms, m.decode, m.cost_bias, &mut rng);
             let per = batch.per_instance * copies;
             let time_s = t.elapsed().as_secs_f64() / chunk.len() as f64;
             for (&i, best) in chunk.iter().zip(batch.best(per)) {

@@ -146,6 +146,7 @@ pub fn run(t: &LocalTrain) -> Result<()> {
             chunk: None,
             backend: t.backend,
             coords: Default::default(),
+            cost_bias: policy::cost_bias::CostBias::NONE,
         };
         let recs = crate::eval::solve_with_model(&insts, &m, &ProgressBar::hidden())?;
         let mean = recs.iter().map(|r| r.cost).sum::<f64>() / recs.len() as f64;

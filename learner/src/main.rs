@@ -13,6 +13,7 @@ use anyhow::Result;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 use learner::eval::{EvalOptions, ModelOptions, SolverKind};
 use policy::Backend;
+use policy::cost_bias::CostBias;
 use policy::rollout::Decode;
 use problem::ProblemClass;
 use std::io::IsTerminal;
@@ -121,6 +122,18 @@ enum Command {
         /// either way.
         #[arg(long, value_enum, default_value_t = learner::eval::Coords::Given)]
         coords: learner::eval::Coords,
+        /// Model solver: at each step, moves the log-probability of the leg
+        /// to node j by -BETA x (its cost - the distance between the points
+        /// the policy reads) / the points' scale, then renormalises: a leg
+        /// dearer than it looks is taken less often, a cheaper one more. Only
+        /// the later half of each instance's rollouts is biased; the earlier
+        /// half samples the policy as trained, and the best of all is kept.
+        /// For travel-time files (with --coords fitted or given); 0 (the
+        /// default) is the policy as trained, and costs that are the points'
+        /// Euclidean lengths are unchanged by any BETA. The values chosen for
+        /// the TSPPD library: docs/evaluation.md.
+        #[arg(long, default_value = "0", value_name = "BETA", value_parser = parse_cost_bias, allow_negative_numbers = true)]
+        cost_bias: CostBias,
     },
     /// Measure one speed figure with the default model; prints one JSON line.
     ///
@@ -213,6 +226,7 @@ fn main() -> Result<()> {
             chunk,
             backend,
             coords,
+            cost_bias,
         } => {
             if let Some(t) = threads {
                 rayon::ThreadPoolBuilder::new().num_threads(t.max(1)).build_global()?;
@@ -235,6 +249,7 @@ fn main() -> Result<()> {
                     chunk,
                     backend,
                     coords,
+                    cost_bias,
                 }),
             };
             let summary = learner::eval::run(&opts)?;
@@ -300,6 +315,13 @@ fn serve(args: &learner::config::ServeArgs) -> Result<()> {
         s.dropped_at_shutdown
     );
     Ok(())
+}
+
+fn parse_cost_bias(s: &str) -> Result<CostBias, String> {
+    s.parse::<f32>()
+        .ok()
+        .and_then(CostBias::new)
+        .ok_or_else(|| format!("`{s}`: --cost-bias takes a number >= 0 (0: no bias; docs/evaluation.md has the values chosen for travel-time files)"))
 }
 
 fn parse_augment(s: &str) -> Result<usize, String> {

@@ -125,6 +125,7 @@ impl Case {
                     chunk: None,
                     backend: Backend::Flex,
                     coords: Default::default(),
+                    cost_bias: policy::cost_bias::CostBias::NONE,
                 })
             }
             _ => {

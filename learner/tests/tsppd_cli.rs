@@ -125,27 +125,39 @@ fn the_policy_solves_files_with_coordinates_and_refuses_a_twin_without() {
     );
     // Points fitted to its travel times stand in for the coordinates it lacks.
     let fitted = dir.path().join("fitted.jsonl");
-    let o = learner(&[
-        "eval",
-        "--data",
-        p(&lib.join("meal-2.json")),
-        "--solver",
-        "model",
-        "--checkpoint",
-        p(&policy),
-        "--coords",
-        "fitted",
-        "--out",
-        p(&fitted),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let line = &read_solutions(&fitted).unwrap().strict().unwrap()[0];
-    let twin = &read_any(&lib.join("meal-2.json")).unwrap().items[0];
-    assert_eq!(
-        line.cost,
-        problem::tour::checked_cost(twin, &line.tour).unwrap(),
-        "scored by the travel times"
-    );
+    let twin_file = lib.join("meal-2.json");
+    let eval_fitted = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--data",
+            p(&twin_file),
+            "--solver",
+            "model",
+            "--checkpoint",
+            p(&policy),
+            "--coords",
+            "fitted",
+            "--out",
+            p(&fitted),
+        ];
+        args.extend_from_slice(extra);
+        learner(&args)
+    };
+    let twin = &read_any(&twin_file).unwrap().items[0];
+    // The cost bias reads the same travel times; a negative one is refused by name.
+    for extra in [&[][..], &["--decode", "sample:16", "--cost-bias", "16"]] {
+        let o = eval_fitted(extra);
+        assert!(o.status.success(), "{extra:?}: {}", text(&o));
+        let line = &read_solutions(&fitted).unwrap().strict().unwrap()[0];
+        assert_eq!(
+            line.cost,
+            problem::tour::checked_cost(twin, &line.tour).unwrap(),
+            "{extra:?}: scored by the travel times"
+        );
+    }
+    let o = eval_fitted(&["--cost-bias", "-1"]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("--cost-bias takes a number >= 0"), "{}", text(&o));
 }
 
 #[test]

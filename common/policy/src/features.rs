@@ -6,12 +6,32 @@ use problem::symmetry::symmetry;
 
 /// The instance's coordinates as the model sees them: unchanged inside the
 /// unit square (the generators' range); otherwise shifted and scaled by one
-/// factor (aspect kept) into it, so TSPLIB files with large coordinates work.
+/// factor (aspect kept, [`model_scale`]) into it, so TSPLIB files with large
+/// coordinates work.
 pub fn model_coords(inst: &Instance) -> Vec<[f32; 2]> {
+    let c = inst.coords();
+    let Some((lo, scale)) = placement(inst) else {
+        return c.to_vec();
+    };
+    c.iter()
+        .map(|p| [(p[0] - lo[0]) / scale, (p[1] - lo[1]) / scale])
+        .collect()
+}
+
+/// The factor [`model_coords`] divides the instance's coordinates by: 1
+/// inside the unit square, else the larger side of their bounding box. A
+/// length of the instance over this factor is a length in the model's plane.
+pub fn model_scale(inst: &Instance) -> f32 {
+    placement(inst).map_or(1.0, |(_, scale)| scale)
+}
+
+/// The corner and the factor that bring the coordinates into the unit
+/// square; `None` when they already lie in it.
+fn placement(inst: &Instance) -> Option<([f32; 2], f32)> {
     let c = inst.coords();
     let inside = c.iter().all(|p| p.iter().all(|v| (0.0..=1.0).contains(v)));
     if inside {
-        return c.to_vec();
+        return None;
     }
     let (mut lo, mut hi) = ([f32::MAX; 2], [f32::MIN; 2]);
     for p in c {
@@ -20,10 +40,7 @@ pub fn model_coords(inst: &Instance) -> Vec<[f32; 2]> {
             hi[k] = hi[k].max(p[k]);
         }
     }
-    let scale = (hi[0] - lo[0]).max(hi[1] - lo[1]).max(f32::MIN_POSITIVE);
-    c.iter()
-        .map(|p| [(p[0] - lo[0]) / scale, (p[1] - lo[1]) / scale])
-        .collect()
+    Some((lo, (hi[0] - lo[0]).max(hi[1] - lo[1]).max(f32::MIN_POSITIVE)))
 }
 
 /// Batched features of instances that share n.

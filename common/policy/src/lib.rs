@@ -14,6 +14,7 @@
 pub mod allocator;
 pub mod attention;
 pub mod config;
+pub mod cost_bias;
 pub mod decoder;
 pub mod dense;
 pub mod dual;

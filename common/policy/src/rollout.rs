@@ -7,6 +7,7 @@
 //! only closes the tour, which needs no decision. So every tour is feasible by
 //! construction, whatever the weights.
 
+use crate::cost_bias::{self, CostBias};
 use crate::inference::BatchArrays;
 use crate::{Policy, PomoStart};
 use problem::instance::{Instance, role_of};
@@ -253,6 +254,20 @@ pub fn decode(
     decode_seeded(policy, parts, instances, decode, &seeds)
 }
 
+/// [`decode`] with a [`CostBias`] on every step (evaluation only: the
+/// rollouts' log-probabilities are then those of the biased distribution).
+pub fn decode_biased(
+    policy: &Policy,
+    parts: &[BatchArrays],
+    instances: &[&Instance],
+    decode: Decode,
+    bias: CostBias,
+    rng: &mut Pcg64,
+) -> RolloutBatch {
+    let seeds = instance_seeds(instances.len(), decode, rng);
+    decode_seeded_biased(policy, parts, instances, decode, bias, &seeds)
+}
+
 /// The random streams [`decode`] gives `b` instances: one seed each, drawn
 /// from `rng` in instance order, when `decode` samples.
 pub fn instance_seeds(b: usize, decode: Decode, rng: &mut Pcg64) -> Vec<Option<u64>> {
@@ -265,6 +280,17 @@ pub fn decode_seeded(
     parts: &[BatchArrays],
     instances: &[&Instance],
     decode: Decode,
+    seeds: &[Option<u64>],
+) -> RolloutBatch {
+    decode_seeded_biased(policy, parts, instances, decode, CostBias::NONE, seeds)
+}
+
+fn decode_seeded_biased(
+    policy: &Policy,
+    parts: &[BatchArrays],
+    instances: &[&Instance],
+    decode: Decode,
+    bias: CostBias,
     seeds: &[Option<u64>],
 ) -> RolloutBatch {
     use rayon::prelude::*;
@@ -284,7 +310,7 @@ pub fn decode_seeded(
         .enumerate()
         .map(|(i, (seed, (k, b)))| {
             let mut rng = seed.map(Pcg64::seed);
-            decode_instance(&parts[k], b, instances[i], p, start, decode, rng.as_mut())
+            decode_instance(&parts[k], b, instances[i], start, decode, bias, rng.as_mut())
         })
         .collect();
     let (mut stay_sum, mut stay_count) = (0.0, 0usize);
@@ -313,17 +339,20 @@ fn decode_instance(
     arrays: &BatchArrays,
     b: usize,
     instance: &Instance,
-    p: usize,
     start: PomoStart,
     decode: Decode,
+    bias: CostBias,
     mut rng: Option<&mut Pcg64>,
 ) -> (Vec<Rollout>, f64, usize) {
     let policy = &mut arrays.instance(b);
     let n = instance.n_pairs();
+    let p = rollouts_per_instance(n, decode);
     let (mut stay_sum, mut stay_count) = (0.0, 0usize);
     let (mut feasible, mut lp) = (Vec::with_capacity(2 * n), Vec::with_capacity(2 * n));
     let mut rollouts = Vec::with_capacity(p);
     let inverse_t = 1.0 / decode.temperature();
+    let bias = bias.table(instance);
+    let m = 2 * n + 1;
     for r in 0..p {
         let mut s = RouteState::new(n);
         let first = start_of(r, n, start, decode);
@@ -339,6 +368,9 @@ fn decode_instance(
             }
             if inverse_t != 1.0 {
                 temper(&mut lp, inverse_t);
+            }
+            if let Some(t) = bias.as_ref().filter(|_| cost_bias::biases_rollout(r, p)) {
+                cost_bias::apply(&mut lp, &t[s.last * m..(s.last + 1) * m], &feasible);
             }
             let i = match rng.as_deref_mut() {
                 None => argmax(&lp),
@@ -393,6 +425,25 @@ fn sample(log_probs: &[f32], rng: &mut Pcg64) -> usize {
         u -= w;
     }
     log_probs.len() - 1
+}
+
+/// [`rollout`] with a [`CostBias`] on every step.
+pub fn rollout_biased(
+    policy: &Policy,
+    instances: &[&Instance],
+    syms: &[usize],
+    how: Decode,
+    bias: CostBias,
+    rng: &mut Pcg64,
+) -> RolloutBatch {
+    decode_biased(
+        policy,
+        &encode_for_decoding(policy, instances, syms),
+        instances,
+        how,
+        bias,
+        rng,
+    )
 }
 
 /// Encodes and decodes in one call, each instance under symmetry `syms[i]`.

@@ -5,6 +5,7 @@
 use anyhow::Result;
 use indicatif::ProgressBar;
 use policy::Backend;
+use policy::cost_bias::CostBias;
 use policy::rollout::Decode;
 use problem::data::read_instances;
 use proto::v1;
@@ -47,6 +48,7 @@ impl Validation {
             chunk: None,
             backend: Backend::Flex,
             coords: Default::default(),
+            cost_bias: CostBias::NONE,
         };
         let t = Instant::now();
         let policy = learner.inference_model();
