@@ -29,7 +29,7 @@
 //! finds and adds what the costs suggest; the best of both is kept.
 
 use crate::features::model_scale;
-use problem::instance::Instance;
+use problem::instance::{Instance, euclidean};
 
 /// The bias's strength `beta`: finite and >= 0 (0: none).
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -61,8 +61,7 @@ impl CostBias {
         for a in 0..m {
             for j in 1..m {
                 if a != j {
-                    let seen = (c[a][0] as f64 - c[j][0] as f64).hypot(c[a][1] as f64 - c[j][1] as f64);
-                    t[a * m + j] = (-per_length * (inst.dist(a, j) - seen)) as f32;
+                    t[a * m + j] = (-per_length * (inst.dist(a, j) - euclidean(c[a], c[j]))) as f32;
                 }
             }
         }

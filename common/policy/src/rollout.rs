@@ -254,8 +254,9 @@ pub fn decode(
     decode_seeded(policy, parts, instances, decode, &seeds)
 }
 
-/// [`decode`] with a [`CostBias`] on every step (evaluation only: the
-/// rollouts' log-probabilities are then those of the biased distribution).
+/// [`decode`] with a [`CostBias`] on the later half of each instance's
+/// rollouts ([`cost_bias::biases_rollout`]; evaluation only: those
+/// rollouts' log-probabilities are the biased distribution's).
 pub fn decode_biased(
     policy: &Policy,
     parts: &[BatchArrays],
@@ -427,7 +428,7 @@ fn sample(log_probs: &[f32], rng: &mut Pcg64) -> usize {
     log_probs.len() - 1
 }
 
-/// [`rollout`] with a [`CostBias`] on every step.
+/// [`rollout`] with a [`CostBias`] on the later half of each instance's rollouts.
 pub fn rollout_biased(
     policy: &Policy,
     instances: &[&Instance],

@@ -306,7 +306,7 @@ impl Instance {
 }
 
 /// The float Euclidean distance of two points, in `f64`.
-pub(crate) fn euclidean([ax, ay]: [f32; 2], [bx, by]: [f32; 2]) -> f64 {
+pub fn euclidean([ax, ay]: [f32; 2], [bx, by]: [f32; 2]) -> f64 {
     (ax as f64 - bx as f64).hypot(ay as f64 - by as f64)
 }
 
