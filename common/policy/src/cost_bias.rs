@@ -29,6 +29,7 @@
 //! finds and adds what the costs suggest; the best of both is kept.
 
 use crate::features::model_scale;
+use crate::numerics::scale_and_renormalise;
 use problem::instance::{Instance, euclidean};
 
 /// The bias's strength `beta`: finite and >= 0 (0: none).
@@ -85,15 +86,7 @@ pub fn apply(log_probs: &mut [f32], row: &[f32], feasible: &[usize]) {
     for (x, &j) in log_probs.iter_mut().zip(feasible) {
         *x += row[j];
     }
-    let top = log_probs.iter().fold(f32::NEG_INFINITY, |m, &x| m.max(x));
-    let mut total = 0f32;
-    for &x in log_probs.iter() {
-        total += (x - top).exp();
-    }
-    let shift = top + total.ln();
-    for x in log_probs.iter_mut() {
-        *x -= shift;
-    }
+    scale_and_renormalise(log_probs, 1.0);
 }
 
 #[cfg(test)]

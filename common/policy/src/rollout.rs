@@ -9,6 +9,7 @@
 
 use crate::cost_bias::{self, CostBias};
 use crate::inference::BatchArrays;
+use crate::numerics::scale_and_renormalise;
 use crate::{Policy, PomoStart};
 use problem::instance::{Instance, role_of};
 use problem::rng::Pcg64;
@@ -254,21 +255,6 @@ pub fn decode(
     decode_seeded(policy, parts, instances, decode, &seeds)
 }
 
-/// [`decode`] with a [`CostBias`] on the later half of each instance's
-/// rollouts ([`cost_bias::biases_rollout`]; evaluation only: those
-/// rollouts' log-probabilities are the biased distribution's).
-pub fn decode_biased(
-    policy: &Policy,
-    parts: &[BatchArrays],
-    instances: &[&Instance],
-    decode: Decode,
-    bias: CostBias,
-    rng: &mut Pcg64,
-) -> RolloutBatch {
-    let seeds = instance_seeds(instances.len(), decode, rng);
-    decode_seeded_biased(policy, parts, instances, decode, bias, &seeds)
-}
-
 /// The random streams [`decode`] gives `b` instances: one seed each, drawn
 /// from `rng` in instance order, when `decode` samples.
 pub fn instance_seeds(b: usize, decode: Decode, rng: &mut Pcg64) -> Vec<Option<u64>> {
@@ -368,7 +354,7 @@ fn decode_instance(
                 stay_count += 1;
             }
             if inverse_t != 1.0 {
-                temper(&mut lp, inverse_t);
+                scale_and_renormalise(&mut lp, inverse_t);
             }
             if let Some(t) = bias.as_ref().filter(|_| cost_bias::biases_rollout(r, p)) {
                 cost_bias::apply(&mut lp, &t[s.last * m..(s.last + 1) * m], &feasible);
@@ -403,17 +389,6 @@ fn argmax(x: &[f32]) -> usize {
     best
 }
 
-/// Replaces log-probabilities with those of the distribution at temperature
-/// 1 / `inverse_t`: `x / T` renormalised (a log-sum-exp from the largest).
-fn temper(log_probs: &mut [f32], inverse_t: f32) {
-    let top = log_probs.iter().fold(f32::NEG_INFINITY, |m, &x| m.max(x)) * inverse_t;
-    let norm: f32 = log_probs.iter().map(|&x| (x * inverse_t - top).exp()).sum();
-    let shift = top + norm.ln();
-    for x in log_probs.iter_mut() {
-        *x = *x * inverse_t - shift;
-    }
-}
-
 /// Inverse-CDF sampling: the index of one of `log_probs` (the feasible nodes' log-probabilities).
 fn sample(log_probs: &[f32], rng: &mut Pcg64) -> usize {
     let weights: Vec<f64> = log_probs.iter().map(|&x| (x as f64).exp()).collect();
@@ -428,7 +403,9 @@ fn sample(log_probs: &[f32], rng: &mut Pcg64) -> usize {
     log_probs.len() - 1
 }
 
-/// [`rollout`] with a [`CostBias`] on the later half of each instance's rollouts.
+/// [`rollout`] with a [`CostBias`] on the later half of each instance's
+/// rollouts ([`cost_bias::biases_rollout`]; evaluation only: those
+/// rollouts' log-probabilities are the biased distribution's).
 pub fn rollout_biased(
     policy: &Policy,
     instances: &[&Instance],
@@ -437,14 +414,9 @@ pub fn rollout_biased(
     bias: CostBias,
     rng: &mut Pcg64,
 ) -> RolloutBatch {
-    decode_biased(
-        policy,
-        &encode_for_decoding(policy, instances, syms),
-        instances,
-        how,
-        bias,
-        rng,
-    )
+    let parts = encode_for_decoding(policy, instances, syms);
+    let seeds = instance_seeds(instances.len(), how, rng);
+    decode_seeded_biased(policy, &parts, instances, how, bias, &seeds)
 }
 
 /// Encodes and decodes in one call, each instance under symmetry `syms[i]`.
@@ -453,13 +425,7 @@ pub fn rollout_biased(
 /// in one slice per rayon thread, side by side (instances are encoded
 /// independently: the slices give what the whole batch would).
 pub fn rollout(policy: &Policy, instances: &[&Instance], syms: &[usize], how: Decode, rng: &mut Pcg64) -> RolloutBatch {
-    decode(
-        policy,
-        &encode_for_decoding(policy, instances, syms),
-        instances,
-        how,
-        rng,
-    )
+    rollout_biased(policy, instances, syms, how, CostBias::NONE, rng)
 }
 
 /// The inference arrays [`decode`] takes, each instance under symmetry
