@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Trains, or continues, one shipped policy with the actor-learner system (one
-# local actor over iceoryx2), then refreshes its directory here: the f16
+# Trains, or continues, one shipped policy with the training server as its
+# train.toml sets it up (local actors over iceoryx2, or `inline = true`: the
+# learner samples its own rollouts), then refreshes its directory here: the f16
 # weights and state.json (`learner export`), summary.md (`learner replay
 # --summary`) and plots/ (`learner replay --plot`).
 #

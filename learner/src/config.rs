@@ -42,6 +42,11 @@ pub struct ServeConfig {
     pub bind: String,
     /// Local actor processes to start and supervise (over shared memory).
     pub actors: usize,
+    /// The learner samples its own rollouts inside its step (one encoder
+    /// pass for both), as `learner train` does, and serves no actors: on a
+    /// single host the fastest way to train, since an actor there would
+    /// roll out on the same cores what the step computes anyway.
+    pub inline: bool,
     /// Worker threads of each local actor.
     pub workers_per_actor: usize,
     /// Compute threads of each local actor (its RAYON_NUM_THREADS); 0: the
@@ -139,6 +144,7 @@ impl Default for ServeConfig {
             port: 50051,
             bind: "0.0.0.0".into(),
             actors: 0,
+            inline: false,
             workers_per_actor: 1,
             actor_threads: 0,
             actor_nice: 19,
@@ -218,6 +224,14 @@ pub struct ServeArgs {
     /// Start and supervise N local actor processes (shared memory; restarted if they die).
     #[arg(long, value_name = "N")]
     pub actors: Option<usize>,
+    /// Sample the rollouts in the learner's own step instead of taking them
+    /// from actors (none are started or served). On one host this trains
+    /// fastest: a local actor rolls out on the learner's cores what the step
+    /// computes anyway (the encoder pass), and the learner then waits for it.
+    /// Actors pay on other hosts. Validation, checkpoints, the MCAP log and
+    /// --live are the same as with actors.
+    #[arg(long)]
+    pub inline: bool,
     /// Worker threads of each local actor.
     #[arg(long)]
     pub workers_per_actor: Option<usize>,
@@ -374,6 +388,7 @@ impl ServeArgs {
         if let Some(json) = &self.model {
             c.model = model_flag(json)?;
         }
+        c.inline |= self.inline;
         c.resume |= self.resume;
         c.resume_if_present |= self.resume_if_present;
         c.check()?;
@@ -425,6 +440,13 @@ impl ServeConfig {
             bail!(
                 "actor_nice ({}) must be 0 to 19: actors run at the learner's priority or below",
                 self.actor_nice
+            );
+        }
+        if self.inline && self.actors > 0 {
+            bail!(
+                "inline: the learner samples its own rollouts and starts no actors, but actors is {}; \
+                 drop one of the two (--inline or --actors)",
+                self.actors
             );
         }
         if self.actors > transport::ipc::MAX_LOCAL_ACTORS {
@@ -584,6 +606,13 @@ mod tests {
         std::fs::write(&path, "actor_nice = 20\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("actor_nice (20) must be 0 to 19"), "{e}");
+        std::fs::write(&path, "actors = 2\n").unwrap();
+        let inline = ServeArgs {
+            inline: true,
+            ..args.clone()
+        };
+        let e = format!("{:#}", inline.resolve().unwrap_err());
+        assert!(e.contains("inline") && e.contains("actors is 2"), "{e}");
         std::fs::write(&path, "problem = \"pdp7-cluster\"\n").unwrap();
         let e = format!("{:#}", args.resolve().unwrap_err());
         assert!(e.contains("pdp7"), "{e}");

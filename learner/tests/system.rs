@@ -306,6 +306,64 @@ fn assert_same_losses(system: &[f64], single: &[f64]) {
     }
 }
 
+/// `--inline`: the learner samples its own rollouts, so the run is the
+/// single-process trainer's step for step, with the actors' kind of targets
+/// made in the learner; it waits for nothing, starts and serves no actors,
+/// and logs what it trained as an actor run does.
+#[test]
+fn inline_training_matches_the_single_process_trainer_and_waits_for_nothing() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = format!("t-inline-{}", std::process::id());
+    let mut l = learner(
+        dir.path(),
+        &run,
+        &[
+            "--inline",
+            "--max-steps",
+            "5",
+            "--batch-size",
+            "16",
+            "--seed",
+            "7",
+            "--self-imitation",
+            "0.2",
+            "--imitation-targets",
+            "actors",
+            "--imitation-heuristic",
+            "0.25",
+        ],
+    );
+    let (ok, text) = l.finish(Duration::from_secs(240));
+    assert!(ok, "learner failed:\n{text}");
+    assert!(text.contains("inline") && !text.contains("gRPC on"), "{text}");
+    let s = summary(dir.path());
+    let per_instance = 5; // pdp10: one rollout per pickup
+    assert_eq!(u(&s, "trained"), 5 * 16 * per_instance, "{s}");
+    // Its own rollouts count as received: all trained, none stale.
+    assert_eq!(
+        (u(&s, "received"), u(&s, "dropped_stale")),
+        (u(&s, "trained"), 0),
+        "{s}"
+    );
+    assert_eq!(s["idle_fraction"].as_f64(), Some(0.0), "{s}");
+    let m = metrics(dir.path());
+    assert!(
+        m.iter().all(|r| r["target_share"].as_f64() == Some(1.0)),
+        "every instance had its target: {m:?}"
+    );
+    check_log(dir.path());
+    let optim = OptimConfig {
+        lr: 1e-3,
+        self_imitation: 0.2,
+        imitation_targets: ImitationTargets::Actors,
+        imitation_heuristic: 0.25,
+        ..OptimConfig::pomo()
+    };
+    let system: Vec<f64> = m.iter().map(|r| r["loss"].as_f64().unwrap()).collect();
+    assert_same_losses(&system, &single_process_losses(optim, 5));
+}
+
 #[test]
 fn the_actors_imitation_targets_are_the_single_process_trainers_and_are_reported() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

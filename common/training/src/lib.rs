@@ -18,7 +18,7 @@ mod trajectories;
 
 pub use adam::FusedAdam;
 pub use checkpoint::export_policy;
-pub use local::train_single_process;
+pub use local::{SingleProcessStep, single_process_step, train_single_process};
 pub use optim_config::{ImitationTargets, OptimConfig};
 pub use trajectories::Trajectories;
 

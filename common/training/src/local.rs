@@ -9,6 +9,7 @@ use policy::rollout::{
 use policy::sampling::{WorkerId, batch_instances, batch_rollout_rng};
 use problem::instance::Instance;
 use problem::rng::Pcg64;
+use problem::solver::Solution;
 use problem::symmetry::symmetric_copies;
 
 impl Learner {
@@ -23,6 +24,18 @@ impl Learner {
     /// encoding gives both the decoder's arrays for sampling and the
     /// teacher-forced pass. Same tours, same gradients, one encoder pass fewer.
     pub fn sample_and_step(&mut self, instances: &[&Instance], rng: &mut Pcg64) -> (StepStats, RolloutBatch) {
+        let (stats, batch, _) = self.sample_and_step_with_targets(instances, rng);
+        (stats, batch)
+    }
+
+    /// [`Learner::sample_and_step`], also returning each instance's
+    /// imitation target where this process made one (the actors' kind of
+    /// targets; empty when it made none), for the episode log.
+    pub fn sample_and_step_with_targets(
+        &mut self,
+        instances: &[&Instance],
+        rng: &mut Pcg64,
+    ) -> (StepStats, RolloutBatch, Vec<Option<Solution>>) {
         let n = instances[0].n_pairs();
         let decode = Decode::Sample(n);
         let forced = self.model.config().pomo_start == PomoStart::Pickups;
@@ -34,10 +47,8 @@ impl Learner {
                 decode,
                 rng,
             );
-            return (
-                self.train_step(&Trajectories::from_rollouts(instances.to_vec(), &batch)),
-                batch,
-            );
+            let stats = self.train_step(&Trajectories::from_rollouts(instances.to_vec(), &batch));
+            return (stats, batch, Vec::new());
         }
         let seeds = instance_seeds(instances.len(), decode, rng);
         let p = rollouts_per_instance(n, decode);
@@ -69,7 +80,8 @@ impl Learner {
         let mut traj = Trajectories::from_rollouts(instances.to_vec(), &batch);
         traj.targets = targets;
         let stats = self.stats(&traj, loss, weight_sum, pooled_mean(imitation));
-        (stats, batch)
+        let targets = std::mem::take(&mut traj.targets);
+        (stats, batch, targets)
     }
 }
 
@@ -88,13 +100,43 @@ pub fn train_single_process(
     steps: u64,
     mut on_step: impl FnMut(&StepStats),
 ) {
-    let id = WorkerId { actor: 0, worker: 0 };
     for _ in 0..steps {
-        let (version, seed) = (learner.step, learner.seed);
-        let g = learner.config.symmetries.max(1);
-        let insts = symmetric_copies(batch_instances(class, batch_size / g, seed, id, version, 0), g);
-        let refs: Vec<&Instance> = insts.iter().collect();
-        let (stats, _) = learner.sample_and_step(&refs, &mut batch_rollout_rng(seed, id, version, 0));
-        on_step(&stats);
+        on_step(&single_process_step(learner, class, batch_size).stats);
+    }
+}
+
+/// What [`single_process_step`] trained on and measured.
+pub struct SingleProcessStep {
+    pub stats: StepStats,
+    /// The weights version the rollouts were drawn with (the step before).
+    pub version: u64,
+    pub instances: Vec<Instance>,
+    pub batch: RolloutBatch,
+    /// [B] each instance's imitation target where one was made, or empty: none made.
+    pub targets: Vec<Option<Solution>>,
+}
+
+/// One step of [`train_single_process`]: `batch_size` instances of `class`
+/// from the stream of actor 0, worker 0 at the learner's current version,
+/// sampled and trained on by [`Learner::sample_and_step`]. The training
+/// server's `--inline` mode takes the same steps.
+pub fn single_process_step(
+    learner: &mut Learner,
+    class: problem::ProblemClass,
+    batch_size: usize,
+) -> SingleProcessStep {
+    let id = WorkerId { actor: 0, worker: 0 };
+    let (version, seed) = (learner.step, learner.seed);
+    let g = learner.config.symmetries.max(1);
+    let instances = symmetric_copies(batch_instances(class, batch_size / g, seed, id, version, 0), g);
+    let refs: Vec<&Instance> = instances.iter().collect();
+    let (stats, batch, targets) =
+        learner.sample_and_step_with_targets(&refs, &mut batch_rollout_rng(seed, id, version, 0));
+    SingleProcessStep {
+        stats,
+        version,
+        instances,
+        batch,
+        targets,
     }
 }

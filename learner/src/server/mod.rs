@@ -109,13 +109,19 @@ impl Server<'_> {
     /// the run is stopped.
     fn run(&mut self) -> Result<()> {
         while self.budget_left() && !self.stop.load(Ordering::Relaxed) && !self.inbox_closed {
-            self.write_off_expired_credit();
-            let Some(batches) = self.take_batch() else {
-                self.progress.idle(&self.intake.assembler, self.hub.connected_actors());
-                continue;
+            let (stats, batches, staleness) = if self.cfg.inline {
+                let (stats, batches) = self.inline_step();
+                (stats, batches, 0.0)
+            } else {
+                self.write_off_expired_credit();
+                let Some(batches) = self.take_batch() else {
+                    self.progress.idle(&self.intake.assembler, self.hub.connected_actors());
+                    continue;
+                };
+                let staleness = self.staleness(&batches);
+                let stats = self.learner.train_step(&Trajectories::from_actor_batches(&batches));
+                (stats, batches, staleness)
             };
-            let staleness = self.staleness(&batches);
-            let stats = self.learner.train_step(&Trajectories::from_actor_batches(&batches));
             self.log_episodes(&batches)?;
             let sha256 = self.publish_weights()?;
             let record = self.record(stats, staleness);
@@ -184,6 +190,35 @@ impl Server<'_> {
         // What was taken or went stale in the assembler no longer holds the window.
         self.hub.set_pending(self.intake.assembler.pending_instances());
         taken
+    }
+
+    /// `--inline`: the learner samples the step's rollouts itself, from the
+    /// instance stream `learner train` draws (actor 0, worker 0), so nothing
+    /// is waited for and nothing goes stale. Returns the step's statistics
+    /// and what it trained on, as an actor batch for the episode log.
+    fn inline_step(&mut self) -> (StepStats, Vec<ActorBatch>) {
+        let s = training::single_process_step(&mut self.learner, self.cfg.problem, self.cfg.batch_size);
+        let rollouts = &s.batch.rollouts;
+        if let Some(p) = s.batch.mean_p_stay {
+            self.intake.p_stay.push((s.instances.len(), p));
+        }
+        // Its own rollouts count as received, so the run's accounting
+        // (received = trained + stale + rejected + dropped) holds as with actors.
+        let acc = &mut self.intake.assembler.accounting;
+        acc.received += rollouts.len() as u64;
+        acc.trained += rollouts.len() as u64;
+        let batch = ActorBatch {
+            actor_id: 0,
+            worker_id: 0,
+            weights_version: s.version,
+            per_instance: s.batch.per_instance,
+            actions: rollouts.iter().map(|r| r.actions.clone()).collect(),
+            behaviour_log_prob: rollouts.iter().map(|r| r.log_prob).collect(),
+            costs: rollouts.iter().map(|r| r.cost).collect(),
+            instances: s.instances,
+            targets: s.targets,
+        };
+        (s.stats, vec![batch])
     }
 
     /// Mean versions behind the learner of the batch's instances.

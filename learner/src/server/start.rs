@@ -42,15 +42,25 @@ impl<'a> Server<'a> {
         let (hub, inbox) = open_hub(cfg, &learner, session, per_instance)?;
         let transports = Transports::start(cfg, &hub)?;
         crate::config::warn_symmetries(cfg.problem, cfg.optim.symmetries);
-        eprintln!(
-            "learner: run `{}` ({}), gRPC on {}{} (actor --learner http://HOST:PORT --run {0}), \
-             shared memory for local actors (actor --run {0}); logs in {}",
-            cfg.run,
-            cfg.problem,
-            transports.grpc_address,
-            transports.admits,
-            log_dir.display()
-        );
+        if cfg.inline {
+            eprintln!(
+                "learner: run `{}` ({}), inline: the learner samples its own rollouts and serves no actors; \
+                 logs in {}",
+                cfg.run,
+                cfg.problem,
+                log_dir.display()
+            );
+        } else {
+            eprintln!(
+                "learner: run `{}` ({}), gRPC on {}{} (actor --learner http://HOST:PORT --run {0}), \
+                 shared memory for local actors (actor --run {0}); logs in {}",
+                cfg.run,
+                cfg.problem,
+                transports.grpc_address,
+                transports.admits,
+                log_dir.display()
+            );
+        }
         if let Some(line) = transports.live_line() {
             eprintln!("{line}");
         }
@@ -170,18 +180,24 @@ fn open_hub(
 }
 
 /// gRPC on a small runtime and shared memory on its own thread, both
-/// feeding the hub.
+/// feeding the hub (neither with `--inline`, which serves no actors).
 pub(super) struct Transports {
     rt: tokio::runtime::Runtime,
-    /// gRPC's serving task; its error as text.
-    server: tokio::task::JoinHandle<Result<(), String>>,
-    shutdown: tokio::sync::oneshot::Sender<()>,
-    ipc_thread: std::thread::JoinHandle<()>,
+    actors: Option<ActorTransports>,
+    /// Where gRPC listens ("" with `--inline`).
     pub(super) grpc_address: String,
     /// How gRPC admits actors, for the start-up line: "", " over TLS", ...
     admits: String,
     /// `--live`: the Foxglove WebSocket server and the topics it serves.
     live: Option<(LiveServer, Arc<LiveTopics>)>,
+}
+
+/// What serves the actors: gRPC's task and shared memory's thread.
+struct ActorTransports {
+    /// gRPC's serving task; its error as text.
+    server: tokio::task::JoinHandle<Result<(), String>>,
+    shutdown: tokio::sync::oneshot::Sender<()>,
+    ipc_thread: std::thread::JoinHandle<()>,
 }
 
 impl Transports {
@@ -190,13 +206,35 @@ impl Transports {
             .worker_threads(1)
             .enable_all()
             .build()?;
+        let security = cfg.grpc_options()?;
+        let live = match cfg.live {
+            None => None,
+            Some(port) => {
+                let topics = Arc::new(LiveTopics::new()?);
+                let options = LiveOptions {
+                    bind: cfg.live_bind.clone(),
+                    port,
+                    token: security.token.clone(),
+                };
+                let server = rt.block_on(live::serve(topics.context(), Some(topics.listener()), options))?;
+                Some((server, topics))
+            }
+        };
+        if cfg.inline {
+            return Ok(Transports {
+                rt,
+                actors: None,
+                grpc_address: String::new(),
+                admits: String::new(),
+                live,
+            });
+        }
         let addr = format!("{}:{}", cfg.bind, cfg.port);
         let listener = rt
             .block_on(tokio::net::TcpListener::bind(&addr))
             .with_context(|| format!("gRPC: cannot listen on {addr} (port in use? try --port 0 for any free port)"))?;
         let grpc_address = listener.local_addr()?.to_string();
         let (shutdown, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
-        let security = cfg.grpc_options()?;
         let tls = match &security.tls {
             None => "",
             Some(t) if t.client_ca_pem.is_some() => " over mutual TLS",
@@ -208,30 +246,18 @@ impl Transports {
             ""
         };
         let admits = format!("{tls}{token}");
-        let live_token = security.token.clone();
         let serving = grpc::serve(hub.clone(), listener, security, async {
             let _ = shutdown_rx.await;
         });
         let server = rt.spawn(async move { serving.await.map_err(|e| e.to_string()) });
-        let live = match cfg.live {
-            None => None,
-            Some(port) => {
-                let topics = Arc::new(LiveTopics::new()?);
-                let options = LiveOptions {
-                    bind: cfg.live_bind.clone(),
-                    port,
-                    token: live_token,
-                };
-                let server = rt.block_on(live::serve(topics.context(), Some(topics.listener()), options))?;
-                Some((server, topics))
-            }
-        };
         let ipc_thread = ipc::serve_learner(hub.clone(), Arc::new(AtomicBool::new(false)))?;
         Ok(Transports {
             rt,
-            server,
-            shutdown,
-            ipc_thread,
+            actors: Some(ActorTransports {
+                server,
+                shutdown,
+                ipc_thread,
+            }),
             grpc_address,
             admits,
             live,
@@ -256,13 +282,20 @@ impl Transports {
     /// shared memory first, then the local actors (returns their restarts),
     /// then gRPC.
     pub(super) fn stop(self, supervisor: Option<&mut Supervisor>) -> u64 {
-        let _ = self.ipc_thread.join();
+        let actors = self.actors.map(|a| {
+            let _ = a.ipc_thread.join();
+            (a.shutdown, a.server)
+        });
         let restarts = supervisor.map_or(0, |s| s.stop());
-        let _ = self.shutdown.send(());
-        let server = self.server;
+        let server = actors.map(|(shutdown, server)| {
+            let _ = shutdown.send(());
+            server
+        });
         let live = self.live;
         self.rt.block_on(async {
-            let _ = tokio::time::timeout(Duration::from_secs(2), server).await;
+            if let Some(server) = server {
+                let _ = tokio::time::timeout(Duration::from_secs(2), server).await;
+            }
             if let Some((live, _)) = live {
                 let _ = tokio::time::timeout(Duration::from_secs(2), live.stop()).await;
             }
