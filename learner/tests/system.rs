@@ -319,20 +319,10 @@ fn inline_training_matches_the_single_process_trainer_and_waits_for_nothing() {
         dir.path(),
         &run,
         &[
-            "--inline",
-            "--max-steps",
-            "5",
-            "--batch-size",
-            "16",
-            "--seed",
-            "7",
-            "--self-imitation",
-            "0.2",
-            "--imitation-targets",
-            "actors",
-            "--imitation-heuristic",
-            "0.25",
-        ],
+            &["--inline", "--max-steps", "5", "--batch-size", "16", "--seed", "7"][..],
+            &TARGET_FLAGS,
+        ]
+        .concat(),
     );
     let (ok, text) = l.finish(Duration::from_secs(240));
     assert!(ok, "learner failed:\n{text}");
@@ -353,15 +343,29 @@ fn inline_training_matches_the_single_process_trainer_and_waits_for_nothing() {
         "every instance had its target: {m:?}"
     );
     check_log(dir.path());
-    let optim = OptimConfig {
+    let system: Vec<f64> = m.iter().map(|r| r["loss"].as_f64().unwrap()).collect();
+    assert_same_losses(&system, &single_process_losses(target_optim(), 5));
+}
+
+/// Self-imitation of the actors' kind of targets, as flags and as the
+/// single-process trainer's settings for the same runs.
+const TARGET_FLAGS: [&str; 6] = [
+    "--self-imitation",
+    "0.2",
+    "--imitation-targets",
+    "actors",
+    "--imitation-heuristic",
+    "0.25",
+];
+
+fn target_optim() -> OptimConfig {
+    OptimConfig {
         lr: 1e-3,
         self_imitation: 0.2,
         imitation_targets: ImitationTargets::Actors,
         imitation_heuristic: 0.25,
         ..OptimConfig::pomo()
-    };
-    let system: Vec<f64> = m.iter().map(|r| r["loss"].as_f64().unwrap()).collect();
-    assert_same_losses(&system, &single_process_losses(optim, 5));
+    }
 }
 
 #[test]
@@ -369,17 +373,8 @@ fn the_actors_imitation_targets_are_the_single_process_trainers_and_are_reported
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let run = format!("t-targets-{}", std::process::id());
-    let flags = [
-        "--self-imitation",
-        "0.2",
-        "--imitation-targets",
-        "actors",
-        "--imitation-heuristic",
-        "0.25",
-        // A checkpoint at the last step prints a progress line.
-        "--checkpoint-every",
-        "5",
-    ];
+    // A checkpoint at the last step prints a progress line.
+    let flags = [&TARGET_FLAGS[..], &["--checkpoint-every", "5"]].concat();
     let out = synchronous_run(dir.path(), &run, &flags);
     let m = metrics(dir.path());
     let f = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k} in {r}"));
@@ -396,15 +391,8 @@ fn the_actors_imitation_targets_are_the_single_process_trainers_and_are_reported
         out.contains("targets 100% gain"),
         "the progress line shows them:\n{out}"
     );
-    let optim = OptimConfig {
-        lr: 1e-3,
-        self_imitation: 0.2,
-        imitation_targets: ImitationTargets::Actors,
-        imitation_heuristic: 0.25,
-        ..OptimConfig::pomo()
-    };
     let system: Vec<f64> = m.iter().map(|r| f(r, "loss")).collect();
-    assert_same_losses(&system, &single_process_losses(optim, 5));
+    assert_same_losses(&system, &single_process_losses(target_optim(), 5));
 }
 
 #[test]
