@@ -11,7 +11,7 @@
 //! sampling (k = 1, 2, ..., dropped as stale) while the learner trains.
 
 use crate::Policy;
-use crate::rollout::{Decode, rollout};
+use crate::rollout::{Decode, RolloutBatch, rollout};
 use problem::Instance;
 use problem::generator::{Generator, ProblemClass};
 use problem::rng::Pcg64;
@@ -39,6 +39,22 @@ pub struct ActorBatch {
 }
 
 impl ActorBatch {
+    /// Worker `id`'s rollouts `batch` of `instances` under weights
+    /// `version`, without targets.
+    pub fn from_rollouts(id: WorkerId, version: u64, instances: Vec<Instance>, batch: &RolloutBatch) -> Self {
+        ActorBatch {
+            actor_id: id.actor,
+            worker_id: id.worker,
+            weights_version: version,
+            per_instance: batch.per_instance,
+            actions: batch.rollouts.iter().map(|r| r.actions.clone()).collect(),
+            behaviour_log_prob: batch.rollouts.iter().map(|r| r.log_prob).collect(),
+            costs: batch.rollouts.iter().map(|r| r.cost).collect(),
+            instances,
+            targets: Vec::new(),
+        }
+    }
+
     pub fn trajectories(&self) -> usize {
         self.actions.len()
     }
@@ -126,16 +142,5 @@ pub fn generate_batch(
         Decode::Sample(class.n_pairs),
         &mut batch_rollout_rng(seed, id, version, k),
     );
-    let out = ActorBatch {
-        actor_id: id.actor,
-        worker_id: id.worker,
-        weights_version: version,
-        per_instance: batch.per_instance,
-        actions: batch.rollouts.iter().map(|r| r.actions.clone()).collect(),
-        behaviour_log_prob: batch.rollouts.iter().map(|r| r.log_prob).collect(),
-        costs: batch.rollouts.iter().map(|r| r.cost).collect(),
-        instances: insts,
-        targets: Vec::new(),
-    };
-    (out, batch.mean_p_stay)
+    (ActorBatch::from_rollouts(id, version, insts, &batch), batch.mean_p_stay)
 }

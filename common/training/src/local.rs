@@ -108,6 +108,8 @@ pub fn train_single_process(
 /// What [`single_process_step`] trained on and measured.
 pub struct SingleProcessStep {
     pub stats: StepStats,
+    /// The stream the instances and rollouts came from (actor 0, worker 0).
+    pub id: WorkerId,
     /// The weights version the rollouts were drawn with (the step before).
     pub version: u64,
     pub instances: Vec<Instance>,
@@ -134,6 +136,7 @@ pub fn single_process_step(
         learner.sample_and_step_with_targets(&refs, &mut batch_rollout_rng(seed, id, version, 0));
     SingleProcessStep {
         stats,
+        id,
         version,
         instances,
         batch,

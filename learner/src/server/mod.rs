@@ -198,26 +198,16 @@ impl Server<'_> {
     /// and what it trained on, as an actor batch for the episode log.
     fn inline_step(&mut self) -> (StepStats, Vec<ActorBatch>) {
         let s = training::single_process_step(&mut self.learner, self.cfg.problem, self.cfg.batch_size);
-        let rollouts = &s.batch.rollouts;
         if let Some(p) = s.batch.mean_p_stay {
             self.intake.p_stay.push((s.instances.len(), p));
         }
         // Its own rollouts count as received, so the run's accounting
         // (received = trained + stale + rejected + dropped) holds as with actors.
         let acc = &mut self.intake.assembler.accounting;
-        acc.received += rollouts.len() as u64;
-        acc.trained += rollouts.len() as u64;
-        let batch = ActorBatch {
-            actor_id: 0,
-            worker_id: 0,
-            weights_version: s.version,
-            per_instance: s.batch.per_instance,
-            actions: rollouts.iter().map(|r| r.actions.clone()).collect(),
-            behaviour_log_prob: rollouts.iter().map(|r| r.log_prob).collect(),
-            costs: rollouts.iter().map(|r| r.cost).collect(),
-            instances: s.instances,
-            targets: s.targets,
-        };
+        acc.received += s.batch.rollouts.len() as u64;
+        acc.trained += s.batch.rollouts.len() as u64;
+        let mut batch = ActorBatch::from_rollouts(s.id, s.version, s.instances, &s.batch);
+        batch.targets = s.targets;
         (s.stats, vec![batch])
     }
 
