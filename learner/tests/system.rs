@@ -319,7 +319,17 @@ fn inline_training_matches_the_single_process_trainer_and_waits_for_nothing() {
         dir.path(),
         &run,
         &[
-            &["--inline", "--max-steps", "5", "--batch-size", "16", "--seed", "7"][..],
+            &[
+                "--inline",
+                "--max-steps",
+                "5",
+                "--batch-size",
+                "16",
+                "--seed",
+                "7",
+                "--checkpoint-every",
+                "5",
+            ][..],
             &TARGET_FLAGS,
         ]
         .concat(),
@@ -327,6 +337,13 @@ fn inline_training_matches_the_single_process_trainer_and_waits_for_nothing() {
     let (ok, text) = l.finish(Duration::from_secs(240));
     assert!(ok, "learner failed:\n{text}");
     assert!(text.contains("inline") && !text.contains("gRPC on"), "{text}");
+    // Its progress lines name the mode, not actors it does not have.
+    let lines: Vec<&str> = text.lines().filter(|l| l.starts_with("step ")).collect();
+    assert!(!lines.is_empty(), "no progress line:\n{text}");
+    assert!(
+        lines.iter().all(|l| l.ends_with("| inline") && !l.contains("actors")),
+        "{lines:?}"
+    );
     let s = summary(dir.path());
     let per_instance = 5; // pdp10: one rollout per pickup
     assert_eq!(u(&s, "trained"), 5 * 16 * per_instance, "{s}");

@@ -103,6 +103,9 @@ impl StepRecord {
 pub(super) struct Progress {
     pub(super) bar: ProgressBar,
     pub(super) tty: bool,
+    /// `--inline`: there are no actors, so the line names the mode instead of
+    /// counts of actors, staleness and refusals that are always zero.
+    inline: bool,
 }
 
 impl Progress {
@@ -117,7 +120,11 @@ impl Progress {
             ProgressStyle::with_template("[{elapsed_precise}] {bar:25} {pos}/{len} {msg}").expect("template"),
         );
         bar.set_position(start_step);
-        Progress { bar, tty }
+        Progress {
+            bar,
+            tty,
+            inline: cfg.inline,
+        }
     }
 
     pub(super) fn line(&self, r: &StepRecord, val: Option<f64>) -> String {
@@ -125,17 +132,17 @@ impl Progress {
             (Some(share), Some(gain)) => format!(" | targets {:.0}% gain {:.2}%", 100.0 * share, 100.0 * gain),
             _ => String::new(),
         };
+        let val = val.map_or("-".into(), |v| format!("{v:.4}"));
+        let head = format!(
+            "step {} | {:.1} inst/s | cost {:.4} best {:.4}{targets} | val {val}",
+            r.stats.step, r.instances_per_s, r.stats.mean_cost, r.stats.best_cost,
+        );
+        if self.inline {
+            return format!("{head} | inline");
+        }
         format!(
-            "step {} | {:.1} inst/s | cost {:.4} best {:.4}{targets} | val {} | actors {} | staleness {:.2} | rejected {} | stale {}",
-            r.stats.step,
-            r.instances_per_s,
-            r.stats.mean_cost,
-            r.stats.best_cost,
-            val.map_or("-".into(), |v| format!("{v:.4}")),
-            r.actors,
-            r.staleness,
-            r.rejected,
-            r.dropped_stale
+            "{head} | actors {} | staleness {:.2} | rejected {} | stale {}",
+            r.actors, r.staleness, r.rejected, r.dropped_stale
         )
     }
 
