@@ -214,6 +214,33 @@ pub fn check_honest_run(dir: &Path, steps: u64, actor_ids: &[&str]) {
     assert!(last < first, "training cost did not fall: {first:.3} -> {last:.3}");
 }
 
+/// The run's MCAP log: `learner replay --retrain` reproduces the logged
+/// losses from the logged episodes, and the episodes are exactly the
+/// trajectories trained on.
+pub fn check_log(dir: &Path) {
+    let o = Command::new(env!("CARGO_BIN_EXE_learner"))
+        .args([
+            "replay",
+            dir.join("run.mcap").to_str().unwrap(),
+            "--summary",
+            "--retrain",
+        ])
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success() && text.contains("losses match the log"), "{text}");
+    assert!(text.contains("(holds)") && !text.contains("DOES NOT HOLD"), "{text}");
+    let trained = u(&summary(dir), "trained");
+    assert!(
+        text.contains(&format!(" {trained} trajectories")),
+        "episodes logged != trained ({trained}): {text}"
+    );
+}
+
 /// Every file under `dir`.
 fn walk(dir: &Path) -> Vec<PathBuf> {
     let Ok(entries) = std::fs::read_dir(dir) else {
