@@ -246,30 +246,18 @@ fn a_run_started_from_an_exported_policy_continues_its_steps_with_a_fresh_optimi
     );
 
     // A policy of another shape, or a directory that holds none, is refused by name.
-    let o = Command::new(env!("CARGO_BIN_EXE_learner"))
-        .args(learner_args(
-            &log,
-            &run,
-            &["--init-from", policy_arg, "--model", r#"{"n_layers":1}"#],
-        ))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
+    let run_learner = |extra: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_learner"))
+            .args(learner_args(&log, &run, extra))
+            .output()
+            .unwrap();
+        (o.status.success(), String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    let (ok, err) = run_learner(&["--init-from", policy_arg, "--model", r#"{"n_layers":1}"#]);
+    assert!(!ok && err.contains("init_from") && err.contains("[model]"), "{err}");
+    let (ok, err) = run_learner(&["--init-from", dir.path().to_str().unwrap(), "--print-config"]);
     assert!(
-        !o.status.success() && err.contains("init_from") && err.contains("[model]"),
-        "{err}"
-    );
-    let o = Command::new(env!("CARGO_BIN_EXE_learner"))
-        .args(learner_args(
-            &log,
-            &run,
-            &["--init-from", dir.path().to_str().unwrap(), "--print-config"],
-        ))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        !o.status.success() && err.contains("init_from") && err.contains("no state.json"),
+        !ok && err.contains("init_from") && err.contains("no state.json"),
         "{err}"
     );
 }

@@ -2,6 +2,12 @@
 
 use super::*;
 
+/// What `args` say when the file at `path` reads `toml`: the config must be refused.
+fn refusal(args: &ServeArgs, path: &Path, toml: &str) -> String {
+    std::fs::write(path, toml).unwrap();
+    format!("{:#}", args.resolve().unwrap_err())
+}
+
 #[test]
 fn flags_override_the_file_and_bad_fields_are_named() {
     let dir = tempfile::tempdir().unwrap();
@@ -15,57 +21,44 @@ fn flags_override_the_file_and_bad_fields_are_named() {
     let c = args.resolve().unwrap();
     assert_eq!((c.run.as_str(), c.batch_size, c.model.n_layers), ("a", 16, 2));
     assert_eq!(toml::from_str::<ServeConfig>(&toml::to_string(&c).unwrap()).unwrap(), c);
-    std::fs::write(&path, "batch_sise = 64\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "batch_sise = 64\n");
     assert!(e.contains("batch_sise"), "{e}");
-    std::fs::write(&path, "[optim]\nlr_milestones = [500, 300]\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "[optim]\nlr_milestones = [500, 300]\n");
     assert!(e.contains("optim.lr_milestones"), "{e}");
-    std::fs::write(&path, "actor_batch = 30\n[optim]\nsymmetries = 3\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "actor_batch = 30\n[optim]\nsymmetries = 3\n");
     assert!(
         e.contains("batch_size (16)") && e.contains("optim.symmetries (3)"),
         "{e}"
     );
-    std::fs::write(&path, "[optim]\nsymmetries = 9\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "[optim]\nsymmetries = 9\n");
     assert!(e.contains("optim.symmetries must be between 1"), "{e}");
-    std::fs::write(&path, "[optim]\nleader_weight = 0.5\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "[optim]\nleader_weight = 0.5\n");
     assert!(e.contains("optim.leader_weight must be a number >= 1"), "{e}");
-    std::fs::write(&path, "[optim]\nself_imitation = -1\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "[optim]\nself_imitation = -1\n");
     assert!(e.contains("optim.self_imitation must be a number >= 0"), "{e}");
-    std::fs::write(&path, "[optim]\nself_imitation = 0\nimitation_samples = 16\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "[optim]\nself_imitation = 0\nimitation_samples = 16\n");
     assert!(
         e.contains("optim.imitation_samples = 16 needs optim.self_imitation or optim.imitation_starts > 0"),
         "{e}"
     );
-    std::fs::write(&path, "[optim]\nself_imitation = 0\nimitation_search = true\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "[optim]\nself_imitation = 0\nimitation_search = true\n");
     assert!(
         e.contains("optim.imitation_search = true needs optim.self_imitation or optim.imitation_starts > 0"),
         "{e}"
     );
-    std::fs::write(&path, "[optim]\nimitation_starts = -0.5\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "[optim]\nimitation_starts = -0.5\n");
     assert!(e.contains("optim.imitation_starts must be a number >= 0"), "{e}");
-    std::fs::write(&path, "[optim]\nimitation_search = 1\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "[optim]\nimitation_search = 1\n");
     assert!(e.contains("imitation_search"), "{e}");
-    std::fs::write(&path, "actor_nice = 20\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "actor_nice = 20\n");
     assert!(e.contains("actor_nice (20) must be 0 to 19"), "{e}");
-    std::fs::write(&path, "actors = 2\n").unwrap();
     let inline = ServeArgs {
         inline: true,
         ..args.clone()
     };
-    let e = format!("{:#}", inline.resolve().unwrap_err());
+    let e = refusal(&inline, &path, "actors = 2\n");
     assert!(e.contains("inline") && e.contains("actors is 2"), "{e}");
-    std::fs::write(&path, "problem = \"pdp7-cluster\"\n").unwrap();
-    let e = format!("{:#}", args.resolve().unwrap_err());
+    let e = refusal(&args, &path, "problem = \"pdp7-cluster\"\n");
     assert!(e.contains("pdp7"), "{e}");
     let e = format!(
         "{:#}",

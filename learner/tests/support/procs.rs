@@ -218,20 +218,9 @@ pub fn check_honest_run(dir: &Path, steps: u64, actor_ids: &[&str]) {
 /// losses from the logged episodes, and the episodes are exactly the
 /// trajectories trained on.
 pub fn check_log(dir: &Path) {
-    let o = Command::new(env!("CARGO_BIN_EXE_learner"))
-        .args([
-            "replay",
-            dir.join("run.mcap").to_str().unwrap(),
-            "--summary",
-            "--retrain",
-        ])
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let log = dir.join("run.mcap");
+    let o = super::cli::learner(&["replay", super::cli::p(&log), "--summary", "--retrain"]);
+    let text = super::cli::text(&o);
     assert!(o.status.success() && text.contains("losses match the log"), "{text}");
     assert!(text.contains("(holds)") && !text.contains("DOES NOT HOLD"), "{text}");
     let trained = u(&summary(dir), "trained");
