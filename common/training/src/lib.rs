@@ -38,8 +38,9 @@ pub struct StepStats {
     /// Of the batch's instances, the share that came with an actor's target.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_share: Option<f64>,
-    /// The actors' targets' mean gain over their instance's shortest rollout,
-    /// (best - target) / best.
+    /// The targets' mean gain over their instance's shortest rollout,
+    /// (best - target) / best: the actors' targets, or the learner's own
+    /// (negative where they are longer than the batch's best samples).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_gain: Option<f64>,
 }
@@ -54,6 +55,37 @@ pub struct BatchGradients {
     /// The self-imitation term's value before its weight (-mean log pi of
     /// the targets), when the loss has one.
     pub imitation: Option<f64>,
+    /// The learner's own targets' mean gain over their instance's shortest
+    /// rollout, when it made them (the actors' come with the trajectories).
+    pub target_gain: Option<f64>,
+}
+
+/// One chunk's self-imitation term: its value before the weight over
+/// `count` targets, and the mean gain of the targets the learner made.
+#[derive(Clone, Copy, Debug)]
+struct ImitationPart {
+    value: f64,
+    count: usize,
+    gain: Option<f64>,
+}
+
+/// The chunks' [`ImitationPart`]s pooled over the batch: the term's value
+/// and the learner-made targets' gain, each a mean weighted by the chunks'
+/// target counts.
+#[derive(Clone, Copy, Debug, Default)]
+struct Imitation {
+    value: Option<f64>,
+    gain: Option<f64>,
+}
+
+impl Imitation {
+    fn pooled(parts: impl IntoIterator<Item = Option<ImitationPart>>) -> Self {
+        let parts: Vec<ImitationPart> = parts.into_iter().flatten().collect();
+        Imitation {
+            value: pooled_mean(parts.iter().map(|p| Some((p.value, p.count)))),
+            gain: pooled_mean(parts.iter().map(|p| p.gain.map(|g| (g, p.count)))),
+        }
+    }
 }
 
 /// The teacher-forcing contexts of every decided step of every trajectory,
@@ -184,7 +216,7 @@ impl Learner {
         model: &Policy,
         enc: &Encoded,
         traj: &Trajectories,
-    ) -> (Tensor<1>, Tensor<2>, Option<(f64, usize)>) {
+    ) -> (Tensor<1>, Tensor<2>, Option<ImitationPart>) {
         let (b, p) = (traj.instances.len(), traj.per_instance);
         let log_pi = self.log_probs_of(model, enc, traj);
         let tensor = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [b, p]), &self.device);
@@ -219,8 +251,12 @@ impl Learner {
                 .sum()
                 .div_scalar(count as f32)
                 .neg();
-            let value = scalar(&nll);
-            return (loss + nll.mul_scalar(w_best), weight, Some((value, count)));
+            let part = ImitationPart {
+                value: scalar(&nll),
+                count,
+                gain: None,
+            };
+            return (loss + nll.mul_scalar(w_best), weight, Some(part));
         }
         let per_start = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
         let search = self.config.imitation_search;
@@ -232,7 +268,11 @@ impl Learner {
                 best = best.improved_by_local_search();
             }
             let term = nll(&best);
-            value = Some((scalar(&term), b));
+            value = Some(ImitationPart {
+                value: scalar(&term),
+                count: b,
+                gain: Some(gain_over_best_rollout(traj, &best.costs)),
+            });
             loss = loss + term.mul_scalar(w_best);
         }
         if w_starts > 0.0 {
@@ -258,7 +298,8 @@ impl Learner {
             let (loss, weight, imitation) = self.loss_parts(model, &enc, &part);
             ((loss, weight), imitation)
         });
-        g.imitation = pooled_mean(parts);
+        let imitation = Imitation::pooled(parts);
+        (g.imitation, g.target_gain) = (imitation.value, imitation.gain);
         g
     }
 
@@ -316,6 +357,7 @@ impl Learner {
             loss,
             weight_sum,
             imitation: None,
+            target_gain: None,
         };
         (g, extras)
     }
@@ -327,7 +369,7 @@ impl Learner {
         // A class whose every step is forced (one pair, pickup start) has
         // nothing to learn: the step is counted and the weights kept.
         let (loss_value, weight_sum, imitation) = if decided_steps(traj.instances[0].n_pairs(), forced).is_empty() {
-            (0.0, (b * p) as f64, None)
+            (0.0, (b * p) as f64, Imitation::default())
         } else {
             let g = self.gradients(traj);
             self.apply(g)
@@ -338,29 +380,34 @@ impl Learner {
 
     /// Adam on the batch's gradients; returns its loss, weight sum and
     /// imitation term.
-    fn apply(&mut self, g: BatchGradients) -> (f64, f64, Option<f64>) {
+    fn apply(&mut self, g: BatchGradients) -> (f64, f64, Imitation) {
         self.model = self
             .optim
             .step(self.config.lr_at(self.step), self.model.clone(), g.grads);
-        (g.loss, g.weight_sum, g.imitation)
+        let imitation = Imitation {
+            value: g.imitation,
+            gain: g.target_gain,
+        };
+        (g.loss, g.weight_sum, imitation)
     }
 
     /// A finished step's statistics.
-    fn stats(&self, traj: &Trajectories, loss: f64, weight_sum: f64, imitation: Option<f64>) -> StepStats {
+    fn stats(&self, traj: &Trajectories, loss: f64, weight_sum: f64, imitation: Imitation) -> StepStats {
         let (b, p) = (traj.instances.len(), traj.per_instance);
         let best: f64 = traj
             .costs
             .chunks(p)
             .map(|c| c.iter().cloned().fold(f64::INFINITY, f64::min))
             .sum();
-        let targets = traj.target_stats();
+        // The learner's own targets: one for every instance.
+        let targets = traj.target_stats().or(imitation.gain.map(|g| (1.0, g)));
         StepStats {
             step: self.step,
             loss,
             mean_cost: traj.costs.iter().sum::<f64>() / (b * p) as f64,
             best_cost: best / b as f64,
             mean_weight: weight_sum / (b * p) as f64,
-            imitation_loss: imitation,
+            imitation_loss: imitation.value,
             target_share: targets.map(|t| t.0),
             target_gain: targets.map(|t| t.1),
         }
@@ -408,6 +455,22 @@ fn pooled_mean(parts: impl IntoIterator<Item = Option<(f64, usize)>>) -> Option<
         .flatten()
         .fold((0.0, 0), |(s, n), (mean, c)| (s + mean * c as f64, n + c));
     (count > 0).then(|| sum / count as f64)
+}
+
+/// The mean over instances of (shortest rollout - target) / shortest
+/// rollout, for one target cost per instance.
+fn gain_over_best_rollout(traj: &Trajectories, targets: &[f64]) -> f64 {
+    let p = traj.per_instance.max(1);
+    let gains: f64 = traj
+        .costs
+        .chunks(p)
+        .zip(targets)
+        .map(|(c, &t)| {
+            let best = c.iter().copied().fold(f64::INFINITY, f64::min);
+            (best - t) / best
+        })
+        .sum();
+    gains / targets.len().max(1) as f64
 }
 
 /// [B * P] advantage factors: `leader` for the first shortest rollout of each

@@ -1,7 +1,7 @@
 //! Single-process training: the learner samples its own rollouts, and one
 //! encoder pass serves both them and the teacher-forced pass.
 
-use super::{Learner, StepStats, Trajectories, encode_as_given, pooled_mean};
+use super::{Imitation, Learner, StepStats, Trajectories, encode_as_given};
 use policy::PomoStart;
 use policy::rollout::{
     Decode, RolloutBatch, decided_steps, decode_seeded, instance_seeds, rollout, rollouts_per_instance,
@@ -79,7 +79,7 @@ impl Learner {
         self.step += 1;
         let mut traj = Trajectories::from_rollouts(instances.to_vec(), &batch);
         traj.targets = targets;
-        let stats = self.stats(&traj, loss, weight_sum, pooled_mean(imitation));
+        let stats = self.stats(&traj, loss, weight_sum, Imitation::pooled(imitation));
         let targets = std::mem::take(&mut traj.targets);
         (stats, batch, targets)
     }

@@ -158,6 +158,52 @@ fn imitation_search_teaches_the_targets_improved_by_local_search() {
 }
 
 #[test]
+fn a_step_reports_the_learners_targets_and_their_gain_over_the_best_rollout() {
+    let insts = instances(6, Distribution::Uniform, 41, 4);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let optim = |self_imitation| OptimConfig {
+        self_imitation,
+        imitation_search: self_imitation > 0.0,
+        ..OptimConfig::pomo()
+    };
+    let (mut plain, mut searching) = (
+        Learner::new(&cfg, optim(0.0), 4, &device()),
+        Learner::new(&cfg, optim(0.5), 4, &device()),
+    );
+    let policy = plain.inference_model();
+    let batch = rollout(&policy, &refs, &[0; 4], Decode::Sample(6), &mut Pcg64::seed(8));
+    let traj = Trajectories::from_rollouts(refs.clone(), &batch);
+    // The oracle: each instance's searched x8 target against its shortest sampled rollout.
+    let targets = Trajectories::imitation_targets(&policy, &refs, 0)
+        .shortest_per_instance()
+        .improved_by_local_search();
+    let p = traj.per_instance;
+    let gains: Vec<f64> = (0..refs.len())
+        .map(|i| {
+            let best = traj.costs[i * p..(i + 1) * p]
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min);
+            (best - targets.costs[i]) / best
+        })
+        .collect();
+    let expected = gains.iter().sum::<f64>() / gains.len() as f64;
+    // Else the test could not tell a gain from a default of zero.
+    assert!(gains.iter().all(|g| g.abs() > 1e-9), "{gains:?}");
+    let stats = searching.train_step(&traj);
+    assert_eq!(stats.target_share, Some(1.0), "every instance has the learner's target");
+    let gain = stats.target_gain.expect("the learner's targets report their gain");
+    assert!((gain - expected).abs() < 1e-9, "{gain} vs {expected}");
+    let stats = plain.train_step(&traj);
+    assert_eq!(
+        (stats.target_share, stats.target_gain),
+        (None, None),
+        "no term, no targets"
+    );
+}
+
+#[test]
 fn imitation_starts_teaches_every_starts_shortest_tour() {
     let n = 6;
     let insts = instances(n, Distribution::Uniform, 41, 3);
