@@ -35,7 +35,8 @@ pub struct StepStats {
     /// Self-imitation's term before its weight: -mean log pi(target).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub imitation_loss: Option<f64>,
-    /// Of the batch's instances, the share that came with an actor's target.
+    /// Of the batch's instances, the share that came with an actor's target
+    /// (1 with the learner's own one-per-instance targets).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target_share: Option<f64>,
     /// The targets' mean gain over their instance's shortest rollout,
