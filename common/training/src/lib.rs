@@ -461,15 +461,10 @@ fn pooled_mean(parts: impl IntoIterator<Item = Option<(f64, usize)>>) -> Option<
 /// The mean over instances of (shortest rollout - target) / shortest
 /// rollout, for one target cost per instance.
 fn gain_over_best_rollout(traj: &Trajectories, targets: &[f64]) -> f64 {
-    let p = traj.per_instance.max(1);
-    let gains: f64 = traj
-        .costs
-        .chunks(p)
-        .zip(targets)
-        .map(|(c, &t)| {
-            let best = c.iter().copied().fold(f64::INFINITY, f64::min);
-            (best - t) / best
-        })
+    let gains: f64 = targets
+        .iter()
+        .enumerate()
+        .map(|(k, &t)| traj.gain_over_best(k, t))
         .sum();
     gains / targets.len().max(1) as f64
 }

@@ -222,23 +222,25 @@ impl<'a> Trajectories<'a> {
         (t, have)
     }
 
+    /// A target's gain over instance `k`'s shortest rollout, (best - cost) / best.
+    pub(crate) fn gain_over_best(&self, k: usize, cost: f64) -> f64 {
+        let p = self.per_instance.max(1);
+        let best = self.costs[k * p..(k + 1) * p]
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        (best - cost) / best
+    }
+
     /// Of the instances, the share with a target, and the targets' mean gain
     /// over their instance's shortest rollout, (best - target) / best; `None`
     /// without targets.
     pub fn target_stats(&self) -> Option<(f64, f64)> {
-        let p = self.per_instance;
         let gains: Vec<f64> = self
             .targets
             .iter()
             .enumerate()
-            .filter_map(|(k, t)| {
-                let t = t.as_ref()?;
-                let best = self.costs[k * p..(k + 1) * p]
-                    .iter()
-                    .copied()
-                    .fold(f64::INFINITY, f64::min);
-                Some((best - t.cost) / best)
-            })
+            .filter_map(|(k, t)| Some(self.gain_over_best(k, t.as_ref()?.cost)))
             .collect();
         (!gains.is_empty()).then(|| {
             (
