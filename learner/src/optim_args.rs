@@ -45,6 +45,12 @@ pub struct OptimArgs {
     /// search before imitating it (see docs/training.md, `optim.imitation_search`).
     #[arg(long, value_name = "BOOL", num_args = 0..=1, default_missing_value = "true")]
     pub imitation_search: Option<bool>,
+    /// With --imitation-search, also give each target R rounds of the
+    /// heuristic solver's ruin and recreate after its local search (see
+    /// docs/training.md, `optim.imitation_search_rounds`); 0 is local search
+    /// only. About a millisecond per round and target at pdp80.
+    #[arg(long, value_name = "R")]
+    pub imitation_search_rounds: Option<usize>,
     /// Weight of a second self-imitation term that learns every pickup
     /// start's shortest tour, not only each instance's best (see
     /// docs/training.md, `optim.imitation_starts`); 0 is off.
@@ -89,6 +95,7 @@ impl OptimArgs {
             self_imitation: self.self_imitation.unwrap_or(base.self_imitation),
             imitation_samples: self.imitation_samples.unwrap_or(base.imitation_samples),
             imitation_search: self.imitation_search.unwrap_or(base.imitation_search),
+            imitation_search_rounds: self.imitation_search_rounds.unwrap_or(base.imitation_search_rounds),
             imitation_starts: self.imitation_starts.unwrap_or(base.imitation_starts),
             imitation_targets: self.imitation_targets.unwrap_or(base.imitation_targets),
             imitation_heuristic: self.imitation_heuristic.unwrap_or(base.imitation_heuristic),
@@ -106,6 +113,7 @@ pub fn as_flags(e: &str) -> String {
         .replace("optim.leader_weight", "--leader-weight")
         .replace("optim.self_imitation", "--self-imitation")
         .replace("optim.imitation_samples", "--imitation-samples")
+        .replace("optim.imitation_search_rounds", "--imitation-search-rounds")
         .replace("optim.imitation_search = true", "--imitation-search")
         .replace("optim.imitation_starts", "--imitation-starts")
         .replace("optim.imitation_targets = \"actors\"", "--imitation-targets actors")

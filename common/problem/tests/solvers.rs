@@ -112,3 +112,37 @@ fn local_search_keeps_feasibility_from_random_feasible_starts() {
         }
     }
 }
+
+#[test]
+fn improve_polishes_a_tour_past_local_search_and_never_lengthens_it() {
+    // pdp80's size, from nearest-neighbour tours: local search stops at a
+    // local optimum that ruin and recreate can still leave.
+    let mut searched = 0.0;
+    let mut improved = 0.0;
+    for inst in Generator::new(ProblemClass::new(40, Distribution::Uniform), 80).take(4) {
+        let start = nearest_neighbour(&inst);
+        let local = local_search(&inst, &start);
+        let only_local = HeuristicSolver::improve(&inst, &start, 0, 3);
+        assert_eq!(only_local.tour, local, "{}: 0 rounds is local search", inst.name);
+        let sol = HeuristicSolver::improve(&inst, &start, 60, 3);
+        check_tour(&inst, &sol.tour).unwrap_or_else(|e| panic!("{}: {e}", inst.name));
+        assert!((tour_cost(&inst, &sol.tour) - sol.cost).abs() < 1e-12);
+        assert!(
+            sol.cost <= tour_cost(&inst, &local) + 1e-12,
+            "{}: longer than local search",
+            inst.name
+        );
+        assert_eq!(
+            HeuristicSolver::improve(&inst, &start, 60, 3),
+            sol,
+            "{}: not deterministic",
+            inst.name
+        );
+        searched += tour_cost(&inst, &local);
+        improved += sol.cost;
+    }
+    assert!(
+        improved < searched * 0.995,
+        "60 rounds gave {improved}, local search alone {searched} (summed over 4 instances)"
+    );
+}

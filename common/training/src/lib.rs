@@ -260,13 +260,13 @@ impl Learner {
             return (loss + nll.mul_scalar(w_best), weight, Some(part));
         }
         let per_start = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
-        let search = self.config.imitation_search;
+        let (search, rounds) = (self.config.imitation_search, self.config.imitation_search_rounds);
         let nll = |t: &Trajectories| self.log_probs_of(model, enc, t).mean().neg();
         let (mut loss, mut value) = (loss, None);
         if w_best > 0.0 {
             let mut best = per_start.shortest_per_instance();
             if search {
-                best = best.improved_by_local_search();
+                best = best.improved_by_search(rounds);
             }
             let term = nll(&best);
             value = Some(ImitationPart {
@@ -279,7 +279,7 @@ impl Learner {
         if w_starts > 0.0 {
             let mut starts = per_start;
             if search {
-                starts = starts.improved_by_local_search();
+                starts = starts.improved_by_search(rounds);
             }
             loss = loss + nll(&starts).mul_scalar(w_starts);
         }

@@ -75,6 +75,16 @@ pub struct OptimConfig {
     /// in AlphaZero's policy iteration); the search costs about 1 ms per
     /// instance at pdp20, against the eight views' decoding.
     pub imitation_search: bool,
+    /// With [`OptimConfig::imitation_search`], each target also gets this
+    /// many rounds of the heuristic solver's ruin and recreate after its
+    /// local search ([`problem::solver::HeuristicSolver::improve`]; 0: local
+    /// search only). Local search stops at the first tour no single move
+    /// improves, which at pdp80 is still several percent above the
+    /// heuristic's tours; ruin and recreate rebuilds a few pairs at a time
+    /// from the policy's tour and gets closer. It costs about a
+    /// millisecond per round at pdp80, per target row (with
+    /// [`OptimConfig::imitation_starts`], n rows per instance).
+    pub imitation_search_rounds: usize,
     /// Weight of a second self-imitation term (0: off): -mean log pi over
     /// one target per pickup start, for each start the shortest of the same
     /// decoded tours that begins there (each improved by the search with
@@ -153,6 +163,7 @@ impl Default for OptimConfig {
             self_imitation: 0.5,
             imitation_samples: 0,
             imitation_search: false,
+            imitation_search_rounds: 0,
             imitation_starts: 0.0,
             imitation_targets: ImitationTargets::Actors,
             imitation_heuristic: 0.0,
@@ -235,10 +246,18 @@ impl OptimConfig {
                     .into(),
             );
         }
+        if self.imitation_search_rounds > 0 && !self.imitation_search {
+            return Err(format!(
+                "optim.imitation_search_rounds = {} needs optim.imitation_search = true \
+                 (the rounds follow the targets' local search)",
+                self.imitation_search_rounds
+            ));
+        }
         if self.imitation_targets == ImitationTargets::Actors {
             for (field, on) in [
                 ("imitation_samples", self.imitation_samples > 0),
                 ("imitation_search", self.imitation_search),
+                ("imitation_search_rounds", self.imitation_search_rounds > 0),
                 ("imitation_starts", self.imitation_starts > 0.0),
             ] {
                 if on {
@@ -361,6 +380,40 @@ mod tests {
             .unwrap_err();
             assert!(e.contains("needs optim.imitation_targets = \"actors\""), "{e}");
         }
+    }
+
+    #[test]
+    fn search_rounds_need_the_search_and_the_learners_targets() {
+        let learner = OptimConfig {
+            self_imitation: 0.1,
+            imitation_targets: ImitationTargets::Learner,
+            imitation_search: true,
+            imitation_search_rounds: 50,
+            ..OptimConfig::default()
+        };
+        assert_eq!(check(learner.clone()), Ok(()));
+        let e = check(OptimConfig {
+            imitation_search: false,
+            ..learner.clone()
+        })
+        .unwrap_err();
+        assert!(
+            e.contains("optim.imitation_search_rounds = 50 needs optim.imitation_search = true"),
+            "{e}"
+        );
+        let e = check(OptimConfig {
+            imitation_targets: ImitationTargets::Actors,
+            imitation_search: false,
+            imitation_search_rounds: 0,
+            ..learner.clone()
+        });
+        assert_eq!(e, Ok(()), "no rounds, no search: the actors' targets are fine");
+        let e = check(OptimConfig {
+            imitation_targets: ImitationTargets::Actors,
+            ..learner
+        })
+        .unwrap_err();
+        assert!(e.contains("remove optim.imitation_search"), "{e}");
     }
 
     #[test]

@@ -134,12 +134,15 @@ impl<'a> Trajectories<'a> {
     }
 
     /// Every tour improved by the heuristic solver's local search (never
-    /// longer). The behaviour log-probabilities of the tours it changed become
-    /// NaN: the policy did not decode those, so no importance weight may use them.
+    /// longer), then by `rounds` of its ruin and recreate (0: none;
+    /// [`problem::solver::HeuristicSolver::improve`], seeded by the row, so a
+    /// step's targets do not depend on what ran before it). The behaviour
+    /// log-probabilities of the tours it changed become NaN: the policy did
+    /// not decode those, so no importance weight may use them.
     /// With one row per start ([`Trajectories::imitation_targets`]' layout,
     /// `per_instance` = n), each row keeps its start: a search that moved the
     /// first pickup competes for that pickup's row instead.
-    pub fn improved_by_local_search(mut self) -> Self {
+    pub fn improved_by_search(mut self, rounds: usize) -> Self {
         use rayon::prelude::*;
         let p = self.per_instance;
         let n = self.instances.first().map_or(0, |i| i.n_pairs());
@@ -148,7 +151,11 @@ impl<'a> Trajectories<'a> {
             .into_par_iter()
             .map(|k| {
                 let inst = self.instances[k / p];
-                let better = problem::solver::local_search(inst, &self.actions[k]);
+                let better = if rounds == 0 {
+                    problem::solver::local_search(inst, &self.actions[k])
+                } else {
+                    problem::solver::HeuristicSolver::improve(inst, &self.actions[k], rounds, k as u64).tour
+                };
                 let row = if p == 1 { k } else { k / p * p + better[0] - 1 };
                 let cost = problem::tour_cost(inst, &better);
                 (row, better, cost)

@@ -127,7 +127,7 @@ fn imitation_search_teaches_the_targets_improved_by_local_search() {
     );
     let policy = plain.inference_model();
     let targets = Trajectories::imitation_targets(&policy, &refs, 0).shortest_per_instance();
-    let improved = targets.clone().improved_by_local_search();
+    let improved = targets.clone().improved_by_search(0);
     let mut shorter = 0;
     for (i, inst) in refs.iter().enumerate() {
         check_tour(inst, &improved.actions[i]).unwrap();
@@ -177,7 +177,7 @@ fn a_step_reports_the_learners_targets_and_their_gain_over_the_best_rollout() {
     // The oracle: each instance's searched x8 target against its shortest sampled rollout.
     let targets = Trajectories::imitation_targets(&policy, &refs, 0)
         .shortest_per_instance()
-        .improved_by_local_search();
+        .improved_by_search(0);
     let p = traj.per_instance;
     let gains: Vec<f64> = (0..refs.len())
         .map(|i| {
@@ -200,6 +200,60 @@ fn a_step_reports_the_learners_targets_and_their_gain_over_the_best_rollout() {
         (stats.target_share, stats.target_gain),
         (None, None),
         "no term, no targets"
+    );
+}
+
+#[test]
+fn imitation_search_rounds_teach_the_targets_ruin_and_recreate_improved() {
+    let insts = instances(12, Distribution::Uniform, 41, 4);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let optim = |imitation_search_rounds| OptimConfig {
+        self_imitation: 0.5,
+        imitation_search: true,
+        imitation_search_rounds,
+        ..OptimConfig::pomo()
+    };
+    let (local, rounds) = (
+        Learner::new(&cfg, optim(0), 4, &device()),
+        Learner::new(&cfg, optim(40), 4, &device()),
+    );
+    let policy = local.inference_model();
+    let targets = Trajectories::imitation_targets(&policy, &refs, 0).shortest_per_instance();
+    let searched = targets.clone().improved_by_search(0);
+    let rebuilt = targets.clone().improved_by_search(40);
+    let mut shorter = 0;
+    for (i, inst) in refs.iter().enumerate() {
+        check_tour(inst, &rebuilt.actions[i]).unwrap();
+        let oracle = problem::solver::HeuristicSolver::improve(inst, &targets.actions[i], 40, i as u64);
+        if oracle.cost < targets.costs[i] {
+            assert_eq!(
+                rebuilt.actions[i], oracle.tour,
+                "instance {i}: not the ruin and recreate's tour"
+            );
+        } else {
+            assert_eq!(
+                rebuilt.actions[i], targets.actions[i],
+                "instance {i}: changed without a shorter tour"
+            );
+        }
+        assert!((tour_cost(inst, &rebuilt.actions[i]) - rebuilt.costs[i]).abs() < 1e-9);
+        assert!(
+            rebuilt.costs[i] <= searched.costs[i] + 1e-12,
+            "instance {i}: longer than local search"
+        );
+        shorter += usize::from(rebuilt.costs[i] < searched.costs[i] - 1e-9);
+    }
+    // Else the test could not tell the rounds from local search alone.
+    assert!(shorter > 0, "40 rounds improved none of the local search's tours");
+    let batch = rollout(&policy, &refs, &[0; 4], Decode::Sample(6), &mut Pcg64::seed(8));
+    let traj = Trajectories::from_rollouts(refs.clone(), &batch);
+    // Both losses share POMO's term; they differ by W x the change in NLL.
+    let expected = loss(&local, &traj) + 0.5 * (nll(&local, &rebuilt) - nll(&local, &searched));
+    let got = loss(&rounds, &traj);
+    assert!(
+        (got - expected).abs() < 1e-5 * expected.abs().max(1.0),
+        "{got} vs {expected}"
     );
 }
 
@@ -244,7 +298,7 @@ fn imitation_starts_teaches_every_starts_shortest_tour() {
             assert!((tour_cost(inst, &targets.actions[k]) - shortest).abs() < 1e-9);
         }
     }
-    let searched = targets.clone().improved_by_local_search();
+    let searched = targets.clone().improved_by_search(0);
     let mut shorter = 0;
     for k in 0..searched.actions.len() {
         let inst = refs[k / n];
@@ -260,7 +314,7 @@ fn imitation_starts_teaches_every_starts_shortest_tour() {
     let pomo = loss(&plain, &traj);
     let close = |a: f64, b: f64| (a - b).abs() < 1e-5 * b.abs().max(1.0);
     // One target per instance: the shortest start's row, searched.
-    let best = targets.shortest_per_instance().improved_by_local_search();
+    let best = targets.shortest_per_instance().improved_by_search(0);
     let (nll_best, nll_starts) = (nll(&plain, &best), nll(&plain, &searched));
     let (got_one, got_every, got_both) = (loss(&one, &traj), loss(&every, &traj), loss(&both, &traj));
     assert!(close(got_one, pomo + 0.5 * nll_best), "{got_one}");

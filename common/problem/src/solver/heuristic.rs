@@ -85,26 +85,19 @@ impl HeuristicSolver {
     pub fn solve(&self, inst: &Instance) -> Solution {
         let dist = Dist::new(inst);
         let n = inst.n_pairs();
-        let local = |tour: &[usize]| {
-            let tour = local_search_with(&dist, n, tour);
-            let cost = tour_cost(inst, &tour);
-            Solution { tour, cost }
-        };
-        let a = local(&cheapest_insertion(inst));
-        let b = local(&nearest_neighbour(inst));
+        let a = searched(inst, &dist, &cheapest_insertion(inst));
+        let b = searched(inst, &dist, &nearest_neighbour(inst));
         let mut best = if a.cost <= b.cost { a } else { b };
         let iterations = self.iterations.unwrap_or_else(|| Self::auto_iterations(n));
         if n < 2 || iterations == 0 {
             return best;
         }
         let mut rng = Pcg64::seed_entropy(&[self.seed, n as u64]);
-        let max_ruin = (n / 2).max(3).min(n).min(25);
-        let start_threshold = 0.005;
         let per_start = iterations.div_ceil(RESTARTS);
         for restart in 0..RESTARTS {
             // The first search starts from the best construction, the others
             // from random-order insertions: independent basins.
-            let mut current = if restart == 0 {
+            let start = if restart == 0 {
                 best.clone()
             } else {
                 let mut route = vec![0];
@@ -113,45 +106,91 @@ impl HeuristicSolver {
                     best_pair_insertion(&dist, &route, p, p + n).apply(&mut route, p, p + n);
                 }
                 route.remove(0);
-                local(&route)
+                searched(inst, &dist, &route)
             };
-            for it in 0..per_start {
-                let k = 1 + (rng.next_u64() % max_ruin as u64) as usize;
-                let removed = if rng.next_u64().is_multiple_of(2) {
-                    nearby_pairs(inst, &mut rng, k)
-                } else {
-                    random_pairs(n, &mut rng, k)
-                };
-                let mut route = vec![0];
-                route.extend(
-                    current
-                        .tour
-                        .iter()
-                        .copied()
-                        .filter(|&v| !removed.contains(&(if v > n { v - n } else { v }))),
-                );
-                if rng.next_u64().is_multiple_of(2) {
-                    insert_pairs(&dist, &mut route, removed, n);
-                } else {
-                    // Random order, each pair at its best place: more diverse than
-                    // cheapest-first, which tends to rebuild the tour it ruined.
-                    for p in removed {
-                        best_pair_insertion(&dist, &route, p, p + n).apply(&mut route, p, p + n);
-                    }
-                }
-                route.remove(0);
-                let cand = local(&route);
-                let threshold = start_threshold * (1.0 - it as f64 / per_start as f64);
-                if cand.cost < current.cost * (1.0 + threshold) {
-                    current = cand;
-                }
-                if current.cost < best.cost - 1e-12 {
-                    best = current.clone();
-                }
+            let found = ruin_and_recreate(inst, &dist, start, per_start, &mut rng);
+            if found.cost < best.cost - 1e-12 {
+                best = found;
             }
         }
         best
     }
+
+    /// `tour` improved by local search, then by `rounds` of ruin and recreate
+    /// from it (one search, no restarts): never longer than `tour`. The
+    /// improvement operator for imitation targets, where the policy proposes
+    /// the tour and the search polishes it further than local search alone.
+    /// Deterministic for a given `seed`, `tour` and `rounds`.
+    pub fn improve(inst: &Instance, tour: &[usize], rounds: usize, seed: u64) -> Solution {
+        let dist = Dist::new(inst);
+        let n = inst.n_pairs();
+        let given = Solution {
+            tour: tour.to_vec(),
+            cost: tour_cost(inst, tour),
+        };
+        let start = searched(inst, &dist, tour);
+        let start = if start.cost <= given.cost { start } else { given };
+        if n < 2 || rounds == 0 {
+            return start;
+        }
+        let mut rng = Pcg64::seed_entropy(&[seed, n as u64, 1]);
+        ruin_and_recreate(inst, &dist, start, rounds, &mut rng)
+    }
+}
+
+/// `tour` after local search, with its cost.
+fn searched(inst: &Instance, dist: &Dist, tour: &[usize]) -> Solution {
+    let tour = local_search_with(dist, inst.n_pairs(), tour);
+    let cost = tour_cost(inst, &tour);
+    Solution { tour, cost }
+}
+
+/// `rounds` of ruin and recreate from `start`: remove a few pairs (a random
+/// pair and its nearest pairs, or random pairs), reinsert them (cheapest
+/// first, or in random order each at its best place), local search again; a
+/// new tour is accepted below a threshold that shrinks linearly to zero. The
+/// best tour seen is returned (`start` if nothing beat it).
+fn ruin_and_recreate(inst: &Instance, dist: &Dist, start: Solution, rounds: usize, rng: &mut Pcg64) -> Solution {
+    let n = inst.n_pairs();
+    let max_ruin = (n / 2).max(3).min(n).min(25);
+    let start_threshold = 0.005;
+    let mut best = start.clone();
+    let mut current = start;
+    for it in 0..rounds {
+        let k = 1 + (rng.next_u64() % max_ruin as u64) as usize;
+        let removed = if rng.next_u64().is_multiple_of(2) {
+            nearby_pairs(inst, rng, k)
+        } else {
+            random_pairs(n, rng, k)
+        };
+        let mut route = vec![0];
+        route.extend(
+            current
+                .tour
+                .iter()
+                .copied()
+                .filter(|&v| !removed.contains(&(if v > n { v - n } else { v }))),
+        );
+        if rng.next_u64().is_multiple_of(2) {
+            insert_pairs(dist, &mut route, removed, n);
+        } else {
+            // Random order, each pair at its best place: more diverse than
+            // cheapest-first, which tends to rebuild the tour it ruined.
+            for p in removed {
+                best_pair_insertion(dist, &route, p, p + n).apply(&mut route, p, p + n);
+            }
+        }
+        route.remove(0);
+        let cand = searched(inst, dist, &route);
+        let threshold = start_threshold * (1.0 - it as f64 / rounds as f64);
+        if cand.cost < current.cost * (1.0 + threshold) {
+            current = cand;
+        }
+        if current.cost < best.cost - 1e-12 {
+            best = current.clone();
+        }
+    }
+    best
 }
 
 /// A random pickup and the `k - 1` pairs closest to it (pickup-to-pickup plus
