@@ -101,6 +101,7 @@ fn the_single_process_trainer_states_the_same_optimiser_defaults() {
         "self_imitation",
         "imitation_samples",
         "imitation_search",
+        "imitation_search_rounds",
         "imitation_starts",
         "imitation_targets",
         "imitation_heuristic",
@@ -112,5 +113,5 @@ fn the_single_process_trainer_states_the_same_optimiser_defaults() {
         );
         shared += 1;
     }
-    assert_eq!(shared, 10);
+    assert_eq!(shared, 11);
 }
