@@ -151,11 +151,7 @@ impl<'a> Trajectories<'a> {
             .into_par_iter()
             .map(|k| {
                 let inst = self.instances[k / p];
-                let better = if rounds == 0 {
-                    problem::solver::local_search(inst, &self.actions[k])
-                } else {
-                    problem::solver::HeuristicSolver::improve(inst, &self.actions[k], rounds, k as u64).tour
-                };
+                let better = problem::solver::HeuristicSolver::improve(inst, &self.actions[k], rounds, k as u64).tour;
                 let row = if p == 1 { k } else { k / p * p + better[0] - 1 };
                 let cost = problem::tour_cost(inst, &better);
                 (row, better, cost)
