@@ -151,10 +151,9 @@ impl<'a> Trajectories<'a> {
             .into_par_iter()
             .map(|k| {
                 let inst = self.instances[k / p];
-                let better = problem::solver::HeuristicSolver::improve(inst, &self.actions[k], rounds, k as u64).tour;
-                let row = if p == 1 { k } else { k / p * p + better[0] - 1 };
-                let cost = problem::tour_cost(inst, &better);
-                (row, better, cost)
+                let better = problem::solver::HeuristicSolver::improve(inst, &self.actions[k], rounds, k as u64);
+                let row = if p == 1 { k } else { k / p * p + better.tour[0] - 1 };
+                (row, better.tour, better.cost)
             })
             .collect();
         for (row, tour, cost) in searched {
