@@ -456,6 +456,9 @@ impl ServeConfig {
             );
         }
         self.optim.check().map_err(anyhow::Error::msg)?;
+        self.optim
+            .check_pairs(self.problem.n_pairs)
+            .map_err(|e| anyhow::anyhow!("{e} (problem = {})", self.problem))?;
         let g = self.optim.symmetries;
         for (name, v) in [("batch_size", self.batch_size), ("actor_batch", self.actor_batch)] {
             if !v.is_multiple_of(g) {

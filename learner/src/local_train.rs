@@ -60,7 +60,11 @@ pub fn run(t: &LocalTrain) -> Result<()> {
     }
     let optim = t.optim.apply(OptimConfig::default());
     // Errors name the flags, not the fields they set.
-    let check = |o: &OptimConfig| o.check().map_err(|e| anyhow::anyhow!(as_flags(&e)));
+    let check = |o: &OptimConfig| {
+        o.check()
+            .and_then(|()| o.check_pairs(t.problem.n_pairs))
+            .map_err(|e| anyhow::anyhow!(as_flags(&e)))
+    };
     // With --resume the flags only override the checkpoint's settings, so the
     // merged ones are checked below instead.
     if !t.resume {

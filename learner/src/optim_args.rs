@@ -51,6 +51,12 @@ pub struct OptimArgs {
     /// only. About a millisecond per round and target at pdp80.
     #[arg(long, value_name = "R")]
     pub imitation_search_rounds: Option<usize>,
+    /// Take every self-imitation target from the exact DP (each pickup
+    /// start's optimal tour, and the instance's optimum) instead of decoding
+    /// and searching it (see docs/training.md, `optim.imitation_exact`); for
+    /// classes the DP solves, up to 15 pairs, and fast to about 10 (pdp20).
+    #[arg(long, value_name = "BOOL", num_args = 0..=1, default_missing_value = "true")]
+    pub imitation_exact: Option<bool>,
     /// Weight of a second self-imitation term that learns every pickup
     /// start's shortest tour, not only each instance's best (see
     /// docs/training.md, `optim.imitation_starts`); 0 is off.
@@ -96,6 +102,7 @@ impl OptimArgs {
             imitation_samples: self.imitation_samples.unwrap_or(base.imitation_samples),
             imitation_search: self.imitation_search.unwrap_or(base.imitation_search),
             imitation_search_rounds: self.imitation_search_rounds.unwrap_or(base.imitation_search_rounds),
+            imitation_exact: self.imitation_exact.unwrap_or(base.imitation_exact),
             imitation_starts: self.imitation_starts.unwrap_or(base.imitation_starts),
             imitation_targets: self.imitation_targets.unwrap_or(base.imitation_targets),
             imitation_heuristic: self.imitation_heuristic.unwrap_or(base.imitation_heuristic),
@@ -114,6 +121,7 @@ pub fn as_flags(e: &str) -> String {
         .replace("optim.self_imitation", "--self-imitation")
         .replace("optim.imitation_samples", "--imitation-samples")
         .replace("optim.imitation_search_rounds", "--imitation-search-rounds")
+        .replace("optim.imitation_exact = true", "--imitation-exact")
         .replace("optim.imitation_search = true", "--imitation-search")
         .replace("optim.imitation_starts", "--imitation-starts")
         .replace("optim.imitation_targets = \"actors\"", "--imitation-targets actors")

@@ -102,6 +102,7 @@ fn the_single_process_trainer_states_the_same_optimiser_defaults() {
         "imitation_samples",
         "imitation_search",
         "imitation_search_rounds",
+        "imitation_exact",
         "imitation_starts",
         "imitation_targets",
         "imitation_heuristic",
@@ -113,5 +114,5 @@ fn the_single_process_trainer_states_the_same_optimiser_defaults() {
         );
         shared += 1;
     }
-    assert_eq!(shared, 11);
+    assert_eq!(shared, 12);
 }

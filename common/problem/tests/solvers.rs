@@ -2,7 +2,7 @@
 //! feasibility and its bound by the nearest-neighbour tour on every shared file.
 
 mod support;
-use support::brute_force;
+use support::{brute_force, brute_force_each_start};
 
 use problem::solver::{ExactSolver, HeuristicSolver, local_search, nearest_neighbour};
 use problem::{Distribution, Generator, ProblemClass, check_tour, tour_cost};
@@ -22,6 +22,34 @@ fn dp_equals_brute_force_for_small_n() {
                     inst.name,
                     sol.cost
                 );
+            }
+        }
+    }
+}
+
+#[test]
+fn dp_each_start_equals_brute_force_from_every_pickup() {
+    let dp = ExactSolver::default();
+    for n in 1..=4 {
+        for dist in Distribution::ALL {
+            for inst in Generator::new(ProblemClass::new(n, dist), 2000 + n as u64).take(25) {
+                let rows = dp.solve_each_start(&inst).unwrap();
+                let bf = brute_force_each_start(&inst);
+                assert_eq!(rows.len(), n);
+                for (i, (row, best)) in rows.iter().zip(&bf).enumerate() {
+                    check_tour(&inst, &row.tour).unwrap();
+                    assert_eq!(row.tour[0], i + 1, "{}: row {i} starts elsewhere", inst.name);
+                    assert_eq!(row.cost, tour_cost(&inst, &row.tour));
+                    assert!(
+                        (row.cost - best).abs() < 1e-12,
+                        "{} from pickup {}: dp {} brute force {best}",
+                        inst.name,
+                        i + 1,
+                        row.cost
+                    );
+                }
+                let shortest = rows.iter().map(|r| r.cost).fold(f64::INFINITY, f64::min);
+                assert!((shortest - dp.solve(&inst).unwrap().cost).abs() < 1e-12);
             }
         }
     }

@@ -11,7 +11,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 mod support;
-use support::brute_force;
+use support::{brute_force, brute_force_each_start};
 
 /// The example: a meal-delivery instance with travel times, an open
 /// route (every leg into -0 costs 0).
@@ -151,6 +151,16 @@ fn solvers_are_exact_feasible_and_never_worse_on_asymmetric_and_open_instances()
                 let exact = dp.solve(&inst).unwrap();
                 check_tour(&inst, &exact.tour).unwrap();
                 assert_eq!(exact.cost, best, "n={n} {route:?}");
+                let each = dp.solve_each_start(&inst).unwrap();
+                for (row, bf) in each.iter().zip(brute_force_each_start(&inst)) {
+                    check_tour(&inst, &row.tour).unwrap();
+                    assert!(
+                        (row.cost - bf).abs() < 1e-9,
+                        "n={n} {route:?}: from {} {} vs {bf}",
+                        row.tour[0],
+                        row.cost
+                    );
+                }
                 let nn = nearest_neighbour(&inst);
                 let searched = local_search(&inst, &nn);
                 check_tour(&inst, &searched).unwrap();

@@ -195,7 +195,9 @@ impl Learner {
     ///        (the best of greedy and, with `imitation_samples`, sampling;
     ///        with `imitation_search`, improved by local search)
     ///        - imitation_starts * mean over instances and pickup starts of
-    ///        log pi(the start's best tour), chosen and searched likewise.
+    ///        log pi(the start's best tour), chosen and searched likewise
+    ///        (with `imitation_exact`, both terms' tours are the exact DP's:
+    ///        the instance's optimum and each start's).
     /// Returns (loss, w).
     pub fn loss(&self, traj: &Trajectories) -> (Tensor<1>, Tensor<2>) {
         let enc = encode_as_given(&self.model, &traj.instances);
@@ -259,7 +261,12 @@ impl Learner {
             };
             return (loss + nll.mul_scalar(w_best), weight, Some(part));
         }
-        let per_start = Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples);
+        let per_start = if self.config.imitation_exact {
+            Trajectories::exact_targets(&traj.instances)
+                .expect("OptimConfig::check_pairs admits only what the DP solves")
+        } else {
+            Trajectories::imitation_targets(&model.valid(), &traj.instances, self.config.imitation_samples)
+        };
         let (search, rounds) = (self.config.imitation_search, self.config.imitation_search_rounds);
         let nll = |t: &Trajectories| self.log_probs_of(model, enc, t).mean().neg();
         let (mut loss, mut value) = (loss, None);

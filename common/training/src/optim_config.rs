@@ -85,6 +85,16 @@ pub struct OptimConfig {
     /// millisecond per round at pdp80, per target row (with
     /// [`OptimConfig::imitation_starts`], n rows per instance).
     pub imitation_search_rounds: usize,
+    /// Take every target from the exact DP instead of decoding it: for each
+    /// pickup start the optimum among the tours that begin there
+    /// ([`problem::solver::ExactSolver::solve_each_start`]), and the
+    /// instance's optimum for [`OptimConfig::self_imitation`]. Nothing is
+    /// decoded or searched for the terms, so it replaces
+    /// `imitation_samples` and `imitation_search`. Small classes only: the
+    /// DP's states grow as 3^n x n ([`OptimConfig::check_pairs`] refuses
+    /// what the exact solver's memory limit refuses), and at pdp20 (n = 10)
+    /// it costs milliseconds per instance.
+    pub imitation_exact: bool,
     /// Weight of a second self-imitation term (0: off): -mean log pi over
     /// one target per pickup start, for each start the shortest of the same
     /// decoded tours that begins there (each improved by the search with
@@ -164,6 +174,7 @@ impl Default for OptimConfig {
             imitation_samples: 0,
             imitation_search: false,
             imitation_search_rounds: 0,
+            imitation_exact: false,
             imitation_starts: 0.0,
             imitation_targets: ImitationTargets::Actors,
             imitation_heuristic: 0.0,
@@ -253,11 +264,32 @@ impl OptimConfig {
                 self.imitation_search_rounds
             ));
         }
+        if self.imitation_exact {
+            if !imitating {
+                return Err(
+                    "optim.imitation_exact = true needs optim.self_imitation or optim.imitation_starts > 0 \
+                            (it makes their targets)"
+                        .into(),
+                );
+            }
+            for (field, on) in [
+                ("imitation_samples", self.imitation_samples > 0),
+                ("imitation_search", self.imitation_search),
+            ] {
+                if on {
+                    return Err(format!(
+                        "optim.imitation_exact = true takes every target from the exact DP, optimal already: \
+                         remove optim.{field}, which shapes decoded targets"
+                    ));
+                }
+            }
+        }
         if self.imitation_targets == ImitationTargets::Actors {
             for (field, on) in [
                 ("imitation_samples", self.imitation_samples > 0),
                 ("imitation_search", self.imitation_search),
                 ("imitation_search_rounds", self.imitation_search_rounds > 0),
+                ("imitation_exact", self.imitation_exact),
                 ("imitation_starts", self.imitation_starts > 0.0),
             ] {
                 if on {
@@ -285,6 +317,18 @@ impl OptimConfig {
                 "optim.lr_milestones must be increasing steps, not {:?}",
                 self.lr_milestones
             ));
+        }
+        Ok(())
+    }
+
+    /// Refuses what cannot train on instances of `n_pairs` pairs, naming the
+    /// field: [`OptimConfig::imitation_exact`] beyond the exact solver's
+    /// memory limit.
+    pub fn check_pairs(&self, n_pairs: usize) -> Result<(), String> {
+        if self.imitation_exact {
+            problem::solver::ExactSolver::default()
+                .check(n_pairs)
+                .map_err(|e| format!("optim.imitation_exact = true: {e}"))?;
         }
         Ok(())
     }
@@ -414,6 +458,64 @@ mod tests {
         })
         .unwrap_err();
         assert!(e.contains("remove optim.imitation_search"), "{e}");
+    }
+
+    #[test]
+    fn exact_targets_replace_the_decoded_ones_and_stop_where_the_dp_does() {
+        let exact = OptimConfig {
+            imitation_starts: 2.0,
+            imitation_targets: ImitationTargets::Learner,
+            imitation_exact: true,
+            ..OptimConfig::default()
+        };
+        assert_eq!(check(exact.clone()), Ok(()));
+        assert_eq!(exact.check_pairs(10), Ok(()));
+        let e = exact.check_pairs(20).unwrap_err();
+        assert!(
+            e.contains("optim.imitation_exact = true: the exact DP for n = 20 pairs needs"),
+            "{e}"
+        );
+        assert_eq!(
+            OptimConfig::default().check_pairs(20),
+            Ok(()),
+            "only the exact targets care about size"
+        );
+        for (field, c) in [
+            (
+                "imitation_samples",
+                OptimConfig {
+                    imitation_samples: 16,
+                    ..exact.clone()
+                },
+            ),
+            (
+                "imitation_search",
+                OptimConfig {
+                    imitation_search: true,
+                    ..exact.clone()
+                },
+            ),
+        ] {
+            let e = check(c).unwrap_err();
+            assert!(e.contains(&format!("remove optim.{field}")), "{e}");
+        }
+        let e = check(OptimConfig {
+            self_imitation: 0.0,
+            imitation_starts: 0.0,
+            ..exact.clone()
+        })
+        .unwrap_err();
+        assert!(
+            e.contains("optim.imitation_exact = true needs optim.self_imitation"),
+            "{e}"
+        );
+        let e = check(OptimConfig {
+            imitation_targets: ImitationTargets::Actors,
+            imitation_starts: 0.0,
+            ..exact
+        })
+        .unwrap_err();
+        assert!(e.contains("remove optim.imitation_exact"), "{e}");
     }
 
     #[test]

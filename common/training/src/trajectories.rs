@@ -113,6 +113,33 @@ impl<'a> Trajectories<'a> {
         targets
     }
 
+    /// The exact targets, in [`Trajectories::imitation_targets`]' layout:
+    /// row s - 1 of an instance is the shortest tour that begins at pickup s
+    /// ([`problem::solver::ExactSolver::solve_each_start`]), solved on
+    /// rayon's threads. No policy decoded them, so their behaviour
+    /// log-probabilities are NaN. Fails as the solver does, for an instance
+    /// past its memory limit ([`crate::OptimConfig::check_pairs`] refuses such
+    /// a class before training starts).
+    pub fn exact_targets(instances: &[&'a Instance]) -> Result<Self, problem::solver::ExactError> {
+        use rayon::prelude::*;
+        let solver = problem::solver::ExactSolver::default();
+        let rows: Vec<Vec<Solution>> = instances
+            .par_iter()
+            .map(|inst| solver.solve_each_start(inst))
+            .collect::<Result<_, _>>()?;
+        let n = instances.first().map_or(0, |i| i.n_pairs());
+        let rows = rows.into_iter().flatten();
+        let (actions, costs): (Vec<_>, Vec<_>) = rows.map(|r| (r.tour, r.cost)).unzip();
+        Ok(Trajectories {
+            instances: instances.to_vec(),
+            per_instance: n,
+            behaviour_log_prob: vec![f64::NAN; actions.len()],
+            actions,
+            costs,
+            targets: Vec::new(),
+        })
+    }
+
     /// Each instance's shortest row (the first of equals): the one target per
     /// instance that [`OptimConfig::self_imitation`] teaches.
     pub fn shortest_per_instance(&self) -> Self {

@@ -1,6 +1,7 @@
 //! Self-imitation: the loss adds W x the negative log-likelihood of targets
 //! chosen among the policy's own x8 tours (greedy, sampled), optionally
-//! improved by local search, one per instance or one per pickup start.
+//! improved by local search, or solved exactly, one per instance or one per
+//! pickup start.
 
 mod support;
 
@@ -325,6 +326,66 @@ fn imitation_starts_teaches_every_starts_shortest_tour() {
     let expected = pomo + 0.5 * nll_best + 0.25 * nll_starts;
     assert!(close(got_both, expected), "{got_both} vs {expected}");
     assert!(close(both.gradients(&traj).loss, got_both));
+}
+
+#[test]
+fn imitation_exact_teaches_every_start_its_optimal_tour() {
+    let n = 6;
+    let insts = instances(n, Distribution::Uniform, 47, 3);
+    let refs: Vec<&Instance> = insts.iter().collect();
+    let cfg = small(Variant::Caadrl, Mixture::Restricted, PomoStart::Pickups);
+    let plain = Learner::new(&cfg, OptimConfig::pomo(), 4, &device());
+    let exact = Learner::new(
+        &cfg,
+        OptimConfig {
+            self_imitation: 0.5,
+            imitation_starts: 0.25,
+            imitation_exact: true,
+            ..OptimConfig::pomo()
+        },
+        4,
+        &device(),
+    );
+    let policy = plain.inference_model();
+    let targets = Trajectories::exact_targets(&refs).unwrap();
+    assert_eq!((targets.per_instance, targets.actions.len()), (n, 3 * n));
+    // Optimal per start: never longer than the policy's own searched tours
+    // from that start, and strictly shorter somewhere (an untrained policy).
+    let decoded = Trajectories::imitation_targets(&policy, &refs, 0).improved_by_search(0);
+    let mut shorter = 0;
+    for k in 0..targets.actions.len() {
+        let inst = refs[k / n];
+        check_tour(inst, &targets.actions[k]).unwrap();
+        assert_eq!(targets.actions[k][0], k % n + 1, "row {k} starts elsewhere");
+        assert!((tour_cost(inst, &targets.actions[k]) - targets.costs[k]).abs() < 1e-9);
+        assert!(targets.behaviour_log_prob[k].is_nan(), "row {k}: no policy decoded it");
+        assert!(
+            targets.costs[k] <= decoded.costs[k] + 1e-9,
+            "row {k}: longer than a decoded tour"
+        );
+        shorter += usize::from(targets.costs[k] < decoded.costs[k] - 1e-9);
+    }
+    assert!(shorter > 0, "the DP beat none of an untrained policy's tours");
+    let best = targets.shortest_per_instance();
+    for (i, inst) in refs.iter().enumerate() {
+        let optimum = problem::solver::ExactSolver::default().solve(inst).unwrap().cost;
+        assert!(
+            (best.costs[i] - optimum).abs() < 1e-9,
+            "instance {i}: {} vs {optimum}",
+            best.costs[i]
+        );
+    }
+    let batch = rollout(&policy, &refs, &[0; 3], Decode::Sample(n), &mut Pcg64::seed(8));
+    let traj = Trajectories::from_rollouts(refs.clone(), &batch);
+    let expected = loss(&plain, &traj) + 0.5 * nll(&plain, &best) + 0.25 * nll(&plain, &targets);
+    let got = loss(&exact, &traj);
+    assert!(
+        (got - expected).abs() < 1e-5 * expected.abs().max(1.0),
+        "{got} vs {expected}"
+    );
+    // The chunked pass that trains computes the same loss.
+    let chunked = exact.gradients(&traj).loss;
+    assert!((chunked - got).abs() < 1e-5 * got.abs().max(1.0), "{chunked} vs {got}");
 }
 
 #[test]

@@ -50,6 +50,15 @@ fn flags_override_the_file_and_bad_fields_are_named() {
     assert!(e.contains("optim.imitation_starts must be a number >= 0"), "{e}");
     let e = refusal(&args, &path, "[optim]\nimitation_search = 1\n");
     assert!(e.contains("imitation_search"), "{e}");
+    let exact = "[optim]\nimitation_targets = \"learner\"\nimitation_exact = true\n";
+    let e = refusal(&args, &path, &format!("problem = \"pdp40-uniform\"\n{exact}"));
+    assert!(
+        e.contains("optim.imitation_exact = true: the exact DP for n = 20 pairs")
+            && e.contains("problem = pdp40-uniform"),
+        "{e}"
+    );
+    std::fs::write(&path, format!("problem = \"pdp20-uniform\"\n{exact}")).unwrap();
+    assert!(args.resolve().unwrap().optim.imitation_exact, "pdp20's DP fits");
     let e = refusal(&args, &path, "actor_nice = 20\n");
     assert!(e.contains("actor_nice (20) must be 0 to 19"), "{e}");
     let inline = ServeArgs {

@@ -133,6 +133,78 @@ impl ExactSolver {
         debug_assert!((cost - best).abs() < 1e-9 * best.max(1.0));
         Ok(Solution { tour, cost })
     }
+
+    /// For every pickup start, the shortest tour that begins there: row
+    /// `i` is the optimum among the tours whose first node is pickup `i + 1`,
+    /// and the shortest row is [`ExactSolver::solve`]'s optimum. Multi-start
+    /// decoding rolls out one tour from each pickup, so these are the exact
+    /// targets of every start's rollout.
+    ///
+    /// The same states as [`ExactSolver::solve`], swept backwards: the cost
+    /// of a state is what finishing the tour from it costs, so one sweep
+    /// prices every start at once (a forward sweep would need one per start).
+    pub fn solve_each_start(&self, inst: &Instance) -> Result<Vec<Solution>, ExactError> {
+        let n = inst.n_pairs();
+        self.check(n)?;
+        let dist = Dist::new(inst);
+        let pow3: Vec<usize> = (0..=n).map(|i| 3usize.pow(i as u32)).collect();
+        let n_states = pow3[n];
+        let full = n_states - 1;
+        let node = |i: usize, status: u8| if status == 1 { i + 1 } else { n + i + 1 };
+        // Slot i of state s: the vehicle stands at pair i's pickup or
+        // delivery; `to_go` is the cheapest way from there back to the depot.
+        let mut to_go = vec![f64::INFINITY; n_states * n];
+        let mut next = vec![u8::MAX; n_states * n];
+        for i in 0..n {
+            to_go[full * n + i] = dist.get(n + i + 1, 0);
+        }
+        let mut status = vec![0u8; n];
+        for s in (1..full).rev() {
+            let mut r = s;
+            for st in status.iter_mut() {
+                *st = (r % 3) as u8;
+                r /= 3;
+            }
+            for last in 0..n {
+                if status[last] == 0 {
+                    continue; // the vehicle cannot stand at an unvisited pair
+                }
+                let v = node(last, status[last]);
+                let (mut best, mut arg) = (f64::INFINITY, u8::MAX);
+                for (i, &st) in status.iter().enumerate() {
+                    if st == 2 {
+                        continue;
+                    }
+                    let c = dist.get(v, node(i, st + 1)) + to_go[(s + pow3[i]) * n + i];
+                    if c < best {
+                        (best, arg) = (c, i as u8);
+                    }
+                }
+                to_go[s * n + last] = best;
+                next[s * n + last] = arg;
+            }
+        }
+        Ok((0..n)
+            .map(|first| {
+                // Walk the successors forward from the start's state.
+                let (mut s, mut last) = (pow3[first], first);
+                let mut tour = Vec::with_capacity(2 * n);
+                tour.push(first + 1);
+                while s != full {
+                    let i = next[s * n + last] as usize;
+                    s += pow3[i];
+                    last = i;
+                    tour.push(node(i, (s / pow3[i] % 3) as u8));
+                }
+                let cost = crate::tour::tour_cost(inst, &tour);
+                debug_assert!({
+                    let dp = dist.get(0, first + 1) + to_go[pow3[first] * n + first];
+                    (cost - dp).abs() < 1e-9 * dp.max(1.0)
+                });
+                Solution { tour, cost }
+            })
+            .collect())
+    }
 }
 
 #[cfg(test)]

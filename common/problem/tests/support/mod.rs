@@ -56,10 +56,17 @@ pub fn instances(n: usize, dist: Distribution, seed: u64, count: usize) -> Vec<I
 
 /// Minimum over every feasible order, by depth-first enumeration.
 pub fn brute_force(inst: &Instance) -> f64 {
-    fn go(inst: &Instance, tour: &mut Vec<usize>, used: &mut [bool], best: &mut f64) {
+    brute_force_each_start(inst).into_iter().fold(f64::INFINITY, f64::min)
+}
+
+/// For each pickup `i` (entry `i - 1`), the minimum over the feasible orders
+/// that begin at it, by depth-first enumeration.
+pub fn brute_force_each_start(inst: &Instance) -> Vec<f64> {
+    fn go(inst: &Instance, tour: &mut Vec<usize>, used: &mut [bool], best: &mut [f64]) {
         let n = inst.n_pairs();
         if tour.len() == 2 * n {
-            *best = best.min(tour_cost(inst, tour));
+            let first = &mut best[tour[0] - 1];
+            *first = first.min(tour_cost(inst, tour));
             return;
         }
         for v in 1..=2 * n {
@@ -72,7 +79,7 @@ pub fn brute_force(inst: &Instance) -> f64 {
             }
         }
     }
-    let mut best = f64::INFINITY;
+    let mut best = vec![f64::INFINITY; inst.n_pairs()];
     go(inst, &mut Vec::new(), &mut vec![false; inst.n_nodes()], &mut best);
     best
 }
