@@ -158,26 +158,36 @@ impl ExactSolver {
         for i in 0..n {
             to_go[full * n + i] = dist.get(n + i + 1, 0);
         }
-        let mut status = vec![0u8; n];
+        // The digits of `full`; each state's follow by subtracting one.
+        let mut status = vec![2u8; n];
+        // The moves out of a state (pair, node it goes to, cost to go from
+        // there) are the same from every slot: gathered once per state, the
+        // inner loop reads one row of the matrix and no other memory.
+        let mut moves: Vec<(u8, usize, f64)> = Vec::with_capacity(n);
         for s in (1..full).rev() {
-            let mut r = s;
-            for st in status.iter_mut() {
-                *st = (r % 3) as u8;
-                r /= 3;
+            let mut k = 0;
+            while status[k] == 0 {
+                status[k] = 2;
+                k += 1;
+            }
+            status[k] -= 1;
+            moves.clear();
+            for (i, &st) in status.iter().enumerate() {
+                if st < 2 {
+                    moves.push((i as u8, node(i, st + 1), to_go[(s + pow3[i]) * n + i]));
+                }
             }
             for last in 0..n {
                 if status[last] == 0 {
                     continue; // the vehicle cannot stand at an unvisited pair
                 }
                 let v = node(last, status[last]);
+                let row = &dist.d[v * dist.m..(v + 1) * dist.m];
                 let (mut best, mut arg) = (f64::INFINITY, u8::MAX);
-                for (i, &st) in status.iter().enumerate() {
-                    if st == 2 {
-                        continue;
-                    }
-                    let c = dist.get(v, node(i, st + 1)) + to_go[(s + pow3[i]) * n + i];
+                for &(i, u, rest) in &moves {
+                    let c = row[u] + rest;
                     if c < best {
-                        (best, arg) = (c, i as u8);
+                        (best, arg) = (c, i);
                     }
                 }
                 to_go[s * n + last] = best;
