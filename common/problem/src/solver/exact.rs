@@ -4,13 +4,14 @@
 //! pair is delivered only after it is picked, each pair is in one of three
 //! statuses (0 untouched, 1 picked, 2 delivered) and the two sets together are
 //! one base-3 number `s = sum status_i * 3^i`. Every move (pick up i, or deliver
-//! a picked i) adds `3^i` to `s`, so visiting the states in increasing `s` is a
-//! topological order and one forward sweep computes every optimum.
+//! a picked i) adds `3^i` to `s`, so visiting the states in decreasing `s`
+//! prices each by its successors: one backward sweep gives, for every state,
+//! the cheapest way to finish the tour, and so every start's optimum at once.
 //!
 //! The last node is stored as its *pair*: the pair's status says whether the
 //! vehicle stands at its pickup (1) or its delivery (2), so `n` slots per
 //! state suffice where `2n` nodes would waste half. States: `3^n * n`; memory
-//! 9 bytes each (f64 cost + u8 predecessor pair). Costs are looked up by
+//! 9 bytes each (f64 cost + u8 successor pair). Costs are looked up by
 //! direction, so asymmetric matrices and open routes are solved exactly too.
 
 use super::{Dist, Solution};
@@ -67,71 +68,14 @@ impl ExactSolver {
         Ok(())
     }
 
+    /// The optimal tour: the shortest of [`ExactSolver::solve_each_start`]'s
+    /// rows (the first of equals), since every tour begins at some pickup.
     pub fn solve(&self, inst: &Instance) -> Result<Solution, ExactError> {
-        let n = inst.n_pairs();
-        self.check(n)?;
-        let dist = Dist::new(inst);
-        let pow3: Vec<usize> = (0..=n).map(|i| 3usize.pow(i as u32)).collect();
-        let n_states = pow3[n];
-        // Slot i of state s: the vehicle stands at pair i's pickup or delivery.
-        let mut cost = vec![f64::INFINITY; n_states * n];
-        let mut parent = vec![u8::MAX; n_states * n];
-        for i in 0..n {
-            cost[pow3[i] * n + i] = dist.get(0, i + 1);
-        }
-        let node = |i: usize, status: u8| if status == 1 { i + 1 } else { n + i + 1 };
-        let mut status = vec![0u8; n];
-        for s in 0..n_states {
-            // Decode the base-3 digits of s.
-            let mut r = s;
-            for st in status.iter_mut() {
-                *st = (r % 3) as u8;
-                r /= 3;
-            }
-            let row = s * n;
-            for last in 0..n {
-                let c = cost[row + last];
-                if !c.is_finite() {
-                    continue;
-                }
-                let v = node(last, status[last]);
-                for (i, &st) in status.iter().enumerate() {
-                    if st == 2 {
-                        continue;
-                    }
-                    let t = (s + pow3[i]) * n + i;
-                    let nc = c + dist.get(v, node(i, st + 1));
-                    if nc < cost[t] {
-                        cost[t] = nc;
-                        parent[t] = last as u8;
-                    }
-                }
-            }
-        }
-        let full = n_states - 1;
-        let (mut last, best) = (0..n)
-            .map(|i| (i, cost[full * n + i] + dist.get(n + i + 1, 0)))
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .expect("n >= 1");
-        // Walk the predecessors back from the full state: the digit of `last`
-        // in `s` says which of its pair's nodes the vehicle stood at.
-        let mut tour = Vec::with_capacity(2 * n);
-        let mut s = full;
-        loop {
-            let digit = (s / pow3[last] % 3) as u8;
-            tour.push(node(last, digit));
-            let p = parent[s * n + last];
-            s -= pow3[last];
-            if s == 0 {
-                break;
-            }
-            last = p as usize;
-        }
-        tour.reverse();
-        // Report the cost summed in route order, like every other solver.
-        let cost = crate::tour::tour_cost(inst, &tour);
-        debug_assert!((cost - best).abs() < 1e-9 * best.max(1.0));
-        Ok(Solution { tour, cost })
+        let rows = self.solve_each_start(inst)?;
+        Ok(rows
+            .into_iter()
+            .reduce(|best, r| if r.cost < best.cost { r } else { best })
+            .expect("an instance has at least one pair"))
     }
 
     /// For every pickup start, the shortest tour that begins there: row
